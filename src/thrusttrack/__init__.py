@@ -1,0 +1,28 @@
+"""thrusttrack: trajectory tracking of underactuated rigid bodies.
+
+A rigid body with full attitude control and one thrust force along a body axis
+(quadrotors, thrust-vectored nanosatellites, underwater vehicles), tracked by the
+backstepping law with dynamic extension and Lyapunov redesign.
+"""
+
+import jax as _jax
+
+_jax.config.update("jax_enable_x64", True)
+
+from . import so3, trajectories  # noqa: E402
+from .body import RigidBody, State, validate_state  # noqa: E402
+from .errors import ParameterError, Status  # noqa: E402
+from .forces import (ConstantForce, ForceFunction, Gravity, LinearDrag,  # noqa: E402
+                     QuadraticDrag, TorqueFunction)
+from .laws import Backstepping, Ext, Heading, Redesign, law  # noqa: E402
+from .plant import Limits, Plant  # noqa: E402
+from .result import SimResult  # noqa: E402
+from .simulate import simulate  # noqa: E402
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "so3", "trajectories", "RigidBody", "State", "validate_state", "ParameterError", "Status",
+    "Gravity", "ConstantForce", "LinearDrag", "QuadraticDrag", "ForceFunction", "TorqueFunction",
+    "Backstepping", "Ext", "Heading", "Redesign", "law", "Limits", "Plant", "SimResult", "simulate",
+]

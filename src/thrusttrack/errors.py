@@ -1,0 +1,44 @@
+"""Named errors and statuses.
+
+``ParameterError`` is a ``ValueError`` that always names the field, the value that
+was given and what is allowed; the CLI prints its message and exits with code 2.
+"""
+
+from __future__ import annotations
+
+import enum
+
+__all__ = ["ParameterError", "Status"]
+
+
+class ParameterError(ValueError):
+    """An invalid user input. ``field`` names it; the message says what is allowed."""
+
+    def __init__(self, field: str, message: str, value=None):
+        self.field = field
+        self.value = value
+        shown = "" if value is None else f" (got {_short(value)})"
+        super().__init__(f"{field}: {message}{shown}")
+
+
+def _short(value) -> str:
+    s = repr(value)
+    return s if len(s) <= 80 else s[:77] + "..."
+
+
+class Status(enum.IntEnum):
+    """How a simulation ended. ``OK`` is the only success."""
+
+    OK = 0
+    NONFINITE = 1          # a state or command became NaN/inf: the run stopped there
+    THRUST_REVERSED = 2    # converged (or ended) with u < 0: no rotor or thruster can do that
+    THRUST_SINGULAR = 3    # |u| fell below the law's floor (the law divides by u)
+
+    @property
+    def message(self) -> str:
+        return {
+            Status.OK: "ok",
+            Status.NONFINITE: "a state or command became non-finite; the run stopped at that time",
+            Status.THRUST_REVERSED: "the thrust u went negative (thrust reversed), which no rotor or thruster can produce",
+            Status.THRUST_SINGULAR: "|u| fell below the law's floor; the law divides by u",
+        }[self]

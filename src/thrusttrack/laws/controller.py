@@ -1,0 +1,164 @@
+"""``Backstepping``: builds and validates the law's parameters, evaluates on the host."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._validate import finite_array, finite_scalar
+from ..body import RigidBody, validate_state
+from ..errors import ParameterError
+from ..forces import check_forces, total_force
+from ..gains import gain_matrix, lyapunov_P
+from .backstepping import Ext, _g_desired, law
+from .params import Heading, LawParams, Redesign
+
+__all__ = ["Backstepping", "Evaluation", "default_heading_axis"]
+
+
+def default_heading_axis(e) -> np.ndarray:
+    """The body axis (x, then y, then z) least aligned with e, made ⟂ e and unit."""
+    e = np.asarray(e, dtype=float)
+    eye = np.eye(3)
+    i = int(np.argmin(np.abs(eye @ e) + 1e-9 * np.arange(3)))
+    b = eye[i] - (eye[i] @ e) * e
+    return b / np.linalg.norm(b)
+
+
+@dataclasses.dataclass(frozen=True)
+class Evaluation:
+    """One evaluation of the law (host arrays). Units: N·m, N/s², N, N/s."""
+
+    torque: np.ndarray
+    thrust_ddot: np.ndarray
+    V: np.ndarray
+    W: np.ndarray
+    z0: np.ndarray
+    z1: np.ndarray
+    z2: np.ndarray
+    residuals: np.ndarray
+    heading_error: np.ndarray
+    V_heading: np.ndarray
+    heading_singular: np.ndarray
+    g_d: np.ndarray
+
+
+@jax.jit
+def _evaluate(params, trajectory, t, state, ext, disturbance):
+    ref = trajectory.reference(t)
+    return law(params, t, state, ext, ref, disturbance)
+
+
+@jax.jit
+def _initial_ext(params, trajectory, t, state):
+    ref = trajectory.reference(t)
+    x = jnp.concatenate([state.p, state.v])
+    gd = _g_desired(params, ref, jnp.zeros(()), x)
+    return Ext((state.R @ params.e) @ gd, jnp.zeros(()))
+
+
+class Backstepping:
+    """The backstepping tracking law of §III, and with ``redesign`` the robust law of §IV.
+
+    Parameters
+    ----------
+    body : RigidBody
+    trajectory : a thrusttrack trajectory (``reference(t)``)
+    forces : list of known forces f(p, v) (world, N); none means f = 0
+    torques : list of known torques f_ω(s) (body, N·m)
+    kp, kd : float or (3,) > 0, N/m and N·s/m; K = [diag(kp) | diag(kd)]
+    k1, k2 : float > 0, 1/s
+    Q : (6, 6) or (6,) SPD, default I; P solves P(A − BK) + (A − BK)ᵀP = −Q
+    redesign : Redesign or None
+    heading : Heading or None (None: the rate about e is damped at ``rate_damping``)
+    rate_damping : float ≥ 0, 1/s
+    heading_axis : (3,) body axis whose direction the heading law steers (⟂ e after
+        projection); default: the body axis least aligned with e
+    u_floor : float > 0, N; the law divides by max(|u|, u_floor)
+    """
+
+    def __init__(self, body: RigidBody, trajectory, *, forces=None, torques=None,
+                 kp, kd, k1, k2, Q=None, redesign: Redesign | None = None,
+                 heading: Heading | None = None, rate_damping=2.0, heading_axis=None,
+                 u_floor=1e-9):
+        if not isinstance(body, RigidBody):
+            raise ParameterError("body", "must be a tt.RigidBody", body)
+        if not hasattr(trajectory, "reference"):
+            raise ParameterError("trajectory", "must be a thrusttrack trajectory (with reference(t))", trajectory)
+        forces = check_forces("forces", forces)
+        torques = check_forces("torques", torques)
+        k1 = finite_scalar("k1", k1, positive=True)
+        k2 = finite_scalar("k2", k2, positive=True)
+        rate_damping = finite_scalar("rate_damping", rate_damping, nonneg=True)
+        u_floor = finite_scalar("u_floor", u_floor, positive=True)
+        if redesign is not None and not isinstance(redesign, Redesign):
+            raise ParameterError("redesign", "must be a tt.Redesign(eta=..., eps=...) or None", redesign)
+        if heading is not None and not isinstance(heading, Heading):
+            raise ParameterError("heading", "must be a tt.Heading(kphi=..., ks=...) or None", heading)
+        m = float(body.mass)
+        K = gain_matrix(kp, kd)
+        P, Qm = lyapunov_P(K, m, Q)
+        e = np.asarray(body.thrust_axis)
+        if heading_axis is None:
+            b = default_heading_axis(e)
+        else:
+            b = finite_array("heading_axis", heading_axis, (3,))
+            b = b - (b @ e) * e
+            if not np.linalg.norm(b) > 1e-6:
+                raise ParameterError("heading_axis", "must not be parallel to the thrust axis", heading_axis)
+            b = b / np.linalg.norm(b)
+        closed = all(getattr(f, "constant", False) for f in forces) and redesign is None
+        self.body = body
+        self.trajectory = trajectory
+        self.forces = forces
+        self.torques = torques
+        self.law = law
+        self.params = LawParams(
+            mass=jnp.asarray(m), inertia=body.inertia, inertia_inv=jnp.asarray(np.linalg.inv(np.asarray(body.inertia))),
+            e=jnp.asarray(e), b=jnp.asarray(b), K=jnp.asarray(K), P=jnp.asarray(P), Q=jnp.asarray(Qm),
+            k1=jnp.asarray(k1), k2=jnp.asarray(k2), forces=forces, torques=torques,
+            redesign=redesign, heading=heading, rate_damping=jnp.asarray(rate_damping),
+            u_floor=jnp.asarray(u_floor), closed_form=closed,
+        )
+
+    def with_params(self, **changes) -> "Backstepping":
+        """A copy with some LawParams leaves replaced (no validation; for sweeps)."""
+        from .._pytree import replace
+        new = object.__new__(Backstepping)
+        new.__dict__.update(self.__dict__)
+        new.params = replace(self.params, **changes)
+        return new
+
+    def initial_ext(self, t, state) -> Ext:
+        """(u, u̇) = ((Re)ᵀ g_d, 0) at (t, state)."""
+        state = validate_state(state)
+        return _initial_ext(self.params, self.trajectory, jnp.asarray(float(t)), state)
+
+    def evaluate(self, t, state, ext, disturbance=None) -> Evaluation:
+        """Evaluate the law at (t, state, (u, u̇)); ``disturbance`` = (δ, δ_ω) for the residuals."""
+        t = finite_scalar("t", t)
+        state = validate_state(state)
+        try:
+            u, u_dot = ext
+        except (TypeError, ValueError):
+            raise ParameterError("ext", "must be the pair (u, u_dot)", ext) from None
+        u = finite_scalar("ext.u", u)
+        u_dot = finite_scalar("ext.u_dot", u_dot)
+        if disturbance is None:
+            dist = (jnp.zeros(3), jnp.zeros(3))
+        else:
+            try:
+                d, dw = disturbance
+            except (TypeError, ValueError):
+                raise ParameterError("disturbance", "must be the pair (delta (3,), delta_w (3,))", disturbance) from None
+            dist = (jnp.asarray(finite_array("disturbance.delta", d, (3,))),
+                    jnp.asarray(finite_array("disturbance.delta_w", dw, (3,))))
+        cmd, diag = _evaluate(self.params, self.trajectory, jnp.asarray(t), state, Ext(jnp.asarray(u), jnp.asarray(u_dot)), dist)
+        d = {k: np.asarray(v) for k, v in diag._asdict().items()}
+        return Evaluation(torque=np.asarray(cmd.torque), thrust_ddot=np.asarray(cmd.thrust_ddot), **d)
+
+    def known_force(self, p, v):
+        return total_force(self.forces, jnp.asarray(p), jnp.asarray(v), self.params.mass)

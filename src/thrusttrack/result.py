@@ -1,0 +1,216 @@
+"""``SimResult``: the immutable record of one run; it summarises, exports and plots itself."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+from typing import Any
+
+import numpy as np
+
+from .errors import Status
+
+__all__ = ["SimResult", "monotone_violation"]
+
+_SERIES = ("t", "p", "v", "R", "w", "u", "u_dot", "thrust", "torque", "torque_cmd", "thrust_ddot",
+           "V", "W", "heading_error", "V_heading", "p_d", "v_d", "delta", "delta_w")
+
+
+def monotone_violation(V: np.ndarray, rtol: float = 1e-9, atol: float = 0.0) -> float:
+    """Largest rise V[k+1] − V[k] beyond ``rtol``·V[k] + ``atol`` (≤ 0 when V is non-increasing)."""
+    V = np.asarray(V)
+    if V.size < 2:
+        return -np.inf
+    return float(np.max(np.diff(V) - rtol * np.abs(V[:-1]) - atol))
+
+
+@dataclasses.dataclass(frozen=True)
+class SimResult:
+    """Time series of a closed-loop run (leading axis: record times).
+
+    t (N,) s; p, v, p_d, v_d (N, 3) world m, m/s; R (N, 3, 3) body→world; w (N, 3)
+    body rad/s; u, u_dot (N,) the thrust states N, N/s; thrust (N,) the applied thrust;
+    torque (N, 3) the applied (saturated) torque, torque_cmd the commanded one, N·m;
+    thrust_ddot (N,) ü N/s²; V, W (N,) Lyapunov function and decrease rate;
+    heading_error (N,) rad; V_heading (N,); delta, delta_w the true disturbance.
+    status : Status; t_fail : time of the failure (nan if none).
+    """
+
+    t: np.ndarray
+    p: np.ndarray
+    v: np.ndarray
+    R: np.ndarray
+    w: np.ndarray
+    u: np.ndarray
+    u_dot: np.ndarray
+    thrust: np.ndarray
+    torque: np.ndarray
+    torque_cmd: np.ndarray
+    thrust_ddot: np.ndarray
+    V: np.ndarray
+    W: np.ndarray
+    heading_error: np.ndarray
+    V_heading: np.ndarray
+    p_d: np.ndarray
+    v_d: np.ndarray
+    delta: np.ndarray
+    delta_w: np.ndarray
+    status: Status = Status.OK
+    t_fail: float = float("nan")
+    compile_time: float = 0.0
+    run_time: float = 0.0
+    dt: float = 0.0
+    control_rate: float | None = None
+    torque_max: np.ndarray | None = None
+    thrust_range: tuple[float, float] | None = None
+    meta: dict = dataclasses.field(default_factory=dict)
+
+    # -- construction --------------------------------------------------------
+    @classmethod
+    def from_records(cls, recs: dict, *, alive: bool, t_fail: float, plant=None, **kw) -> "SimResult":
+        arrs = {k: np.asarray(recs[k]) for k in _SERIES}
+        status = Status.OK
+        if not alive:
+            status = Status.NONFINITE
+            keep = arrs["t"] <= t_fail + 0.5 * max(kw.get("dt", 0.0), 0.0)
+            keep[0] = True
+            arrs = {k: v[keep] for k, v in arrs.items()}
+        elif np.min(arrs["u"]) < 0.0:
+            status = Status.THRUST_REVERSED
+        torque_max = thrust_range = None
+        if plant is not None and plant.limits is not None:
+            tm = np.asarray(plant.limits.torque_max)
+            torque_max = tm if np.all(np.isfinite(tm)) or np.any(np.isfinite(tm)) else None
+            lo, hi = float(plant.limits.thrust_min), float(plant.limits.thrust_max)
+            thrust_range = (lo, hi) if (np.isfinite(lo) or np.isfinite(hi)) else None
+        for a in arrs.values():
+            a.setflags(write=False)
+        return cls(**arrs, status=status, t_fail=t_fail if not alive else float("nan"),
+                   torque_max=torque_max, thrust_range=thrust_range, **kw)
+
+    # -- derived quantities --------------------------------------------------
+    @property
+    def thrust_rate(self) -> np.ndarray:
+        return self.u_dot
+
+    @property
+    def position_error(self) -> np.ndarray:
+        """‖p − p_d‖ (N,), m."""
+        return np.linalg.norm(self.p - self.p_d, axis=1)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == Status.OK
+
+    def saturation(self) -> dict[str, Any]:
+        """Fraction of the recorded samples at which each limit was active."""
+        out: dict[str, Any] = {}
+        if self.torque_max is not None:
+            act = np.abs(self.torque_cmd) > self.torque_max * (1 + 1e-12)
+            out["torque"] = [float(x) for x in act.mean(axis=0)]
+            out["torque_any"] = float(act.any(axis=1).mean())
+        if self.thrust_range is not None:
+            lo, hi = self.thrust_range
+            out["thrust_min"] = float(np.mean(self.u <= lo * (1 + 1e-12)))
+            out["thrust_max"] = float(np.mean(self.u >= hi * (1 - 1e-12))) if np.isfinite(hi) else 0.0
+        return out
+
+    def settle_time(self, tol: float = 0.01) -> float:
+        """Earliest time after which the position error stays below ``tol`` m (nan if never)."""
+        err = self.position_error
+        above = np.nonzero(err >= tol)[0]
+        if above.size == 0:
+            return float(self.t[0])
+        if above[-1] == err.size - 1:
+            return float("nan")
+        return float(self.t[above[-1] + 1])
+
+    def summary(self, settle_tol: float = 0.01, t_rms_from: float | None = None) -> dict[str, Any]:
+        """Final, RMS and max position error, settle time, input peaks, saturation, V monotone, status."""
+        err = self.position_error
+        sel = slice(None) if t_rms_from is None else self.t >= t_rms_from
+        V0 = float(self.V[0]) if self.V.size else 0.0
+        viol = monotone_violation(self.V, rtol=1e-9, atol=1e-12 * V0)
+        dtt = np.diff(self.t)
+        tv = np.sum(np.abs(np.diff(self.torque, axis=0)), axis=0) / max(self.t[-1] - self.t[0], 1e-300) if self.t.size > 1 else np.zeros(3)
+        return {
+            "status": self.status.name,
+            "ok": self.ok,
+            "message": self.status.message,
+            "t_final": float(self.t[-1]),
+            "t_fail": None if np.isnan(self.t_fail) else float(self.t_fail),
+            "final_position_error_m": float(err[-1]),
+            "rms_position_error_m": float(np.sqrt(np.mean(err[sel] ** 2))),
+            "max_position_error_m": float(np.max(err)),
+            "settle_time_s": self.settle_time(settle_tol),
+            "settle_tol_m": settle_tol,
+            "peak_thrust_N": float(np.max(np.abs(self.thrust))),
+            "min_thrust_N": float(np.min(self.u)),
+            "peak_torque_Nm": [float(x) for x in np.max(np.abs(self.torque), axis=0)],
+            "torque_total_variation_per_s": [float(x) for x in tv],
+            "saturation": self.saturation(),
+            "V_initial": V0,
+            "V_final": float(self.V[-1]),
+            "V_monotone": bool(viol <= 0.0),
+            "V_max_rise": float(max(viol, 0.0)),
+            "final_heading_error_rad": float(abs(self.heading_error[-1])),
+            "compile_time_s": self.compile_time,
+            "run_time_s": self.run_time,
+            "dt_s": self.dt if dtt.size == 0 else self.dt,
+            "control_rate_hz": self.control_rate,
+        }
+
+    # -- export --------------------------------------------------------------
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: getattr(self, k) for k in _SERIES}
+
+    def to_npz(self, path) -> None:
+        np.savez_compressed(path, **self.arrays(), status=np.asarray(self.status.name))
+
+    def to_csv(self, path) -> None:
+        cols: list[tuple[str, np.ndarray]] = []
+        for k, a in self.arrays().items():
+            if a.ndim == 1:
+                cols.append((k, a))
+            elif a.ndim == 2:
+                for i in range(a.shape[1]):
+                    cols.append((f"{k}_{'xyz'[i]}", a[:, i]))
+            else:
+                for i in range(3):
+                    for j in range(3):
+                        cols.append((f"{k}_{i}{j}", a[:, i, j]))
+        with open(path, "w", newline="") as fh:
+            wr = csv.writer(fh)
+            wr.writerow([c for c, _ in cols])
+            for row in zip(*[a for _, a in cols]):
+                wr.writerow([repr(float(x)) for x in row])
+
+    def to_json(self, path, **summary_kw) -> None:
+        with open(path, "w") as fh:
+            json.dump(_jsonable(self.summary(**summary_kw)), fh, indent=2)
+
+    def plot(self, out_dir=None, *, prefix: str = "", title: str | None = None, show: bool = False):
+        """Draw the paper's figures (3-D path; velocities, inputs and V). Returns the figures,
+        and writes ``{prefix}path3d.png`` and ``{prefix}histories.png`` into ``out_dir`` if given."""
+        from . import plotting
+
+        figs = plotting.figures(self, title=title)
+        if out_dir is not None:
+            for name, fig in figs.items():
+                fig.savefig(os.path.join(out_dir, f"{prefix}{name}.png"), dpi=110)
+        if show:
+            import matplotlib.pyplot as plt
+            plt.show()
+        return figs
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
