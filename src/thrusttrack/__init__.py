@@ -9,7 +9,7 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
-from . import so3, trajectories  # noqa: E402
+from . import disturbances, so3, trajectories  # noqa: E402
 from .body import RigidBody, State, validate_state  # noqa: E402
 from .errors import ParameterError, Status  # noqa: E402
 from .forces import (ConstantForce, ForceFunction, Gravity, LinearDrag,  # noqa: E402
@@ -22,7 +22,7 @@ from .simulate import simulate  # noqa: E402
 __version__ = "0.1.0"
 
 __all__ = [
-    "so3", "trajectories", "RigidBody", "State", "validate_state", "ParameterError", "Status",
+    "so3", "trajectories", "disturbances", "RigidBody", "State", "validate_state", "ParameterError", "Status",
     "Gravity", "ConstantForce", "LinearDrag", "QuadraticDrag", "ForceFunction", "TorqueFunction",
     "Backstepping", "Ext", "Heading", "Redesign", "law", "Limits", "Plant", "SimResult", "simulate",
 ]

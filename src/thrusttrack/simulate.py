@@ -221,7 +221,8 @@ def _spec(t0, t_final, dt, control_rate, record_every) -> tuple[RunSpec, float]:
 
 
 def simulate(controller, state0, *, t_final, dt, t0=0.0, ext0=None, plant: Plant | None = None,
-             disturbance=None, limits=None, control_rate=None, record_every: int = 1) -> SimResult:
+             disturbance=None, limits=None, control_rate=None, record_every: int = 1,
+             progress=None) -> SimResult:
     """Simulate the closed loop of ``controller`` and a plant.
 
     Parameters
@@ -233,6 +234,8 @@ def simulate(controller, state0, *, t_final, dt, t0=0.0, ext0=None, plant: Plant
     plant : the truth; default the controller's own model with ``disturbance`` and ``limits``
     control_rate : Hz, sampled-data mode with the command held between samples
     record_every : record every k-th step (continuous) or sample (sampled)
+    progress : optional callable(fraction); the run is then split into up to ~20
+        chunks of one compiled shape, and ``progress`` is called after each
 
     Returns
     -------
@@ -252,12 +255,40 @@ def simulate(controller, state0, *, t_final, dt, t0=0.0, ext0=None, plant: Plant
         except (TypeError, ValueError):
             raise ParameterError("ext0", "must be the pair (u, u_dot)", ext0) from None
         ext0 = Ext(jnp.asarray(finite_scalar("ext0.u", u)), jnp.asarray(finite_scalar("ext0.u_dot", ud)))
-    args = (controller.params, controller.trajectory, plant, state0, ext0, jnp.asarray(float(t0)), jnp.asarray(dt))
-    compiled, compile_time = compiled_run(controller.law, spec, args)
-    tic = time.perf_counter()
-    recs, alive, t_fail = compiled(*args)
-    jax.block_until_ready(recs)
-    run_time = time.perf_counter() - tic
-    return SimResult.from_records(recs, alive=bool(alive), t_fail=float(t_fail), plant=plant,
+    n_chunks = _chunks(spec.n_records) if progress is not None else 1
+    cspec = spec._replace(n_records=spec.n_records // n_chunks)
+    per_chunk = cspec.n_records * spec.record_every * (spec.n_sub if spec.n_sub else 1) * dt
+    params, traj = controller.params, controller.trajectory
+    X = (state0, ext0)
+    parts, alive, t_fail = [], True, float("nan")
+    compile_time = run_time = 0.0
+    for c in range(n_chunks):
+        args = (params, traj, plant, X[0], X[1], jnp.asarray(float(t0) + c * per_chunk), jnp.asarray(dt))
+        compiled, ct = compiled_run(controller.law, cspec, args)
+        compile_time += ct
+        tic = time.perf_counter()
+        recs, ok, tf = compiled(*args)
+        jax.block_until_ready(recs)
+        run_time += time.perf_counter() - tic
+        parts.append(recs if c == n_chunks - 1 else jax.tree.map(lambda a: a[:-1], recs))
+        if progress is not None:
+            progress((c + 1) / n_chunks)
+        if not bool(ok):
+            alive, t_fail = False, float(tf)
+            parts[-1] = recs
+            break
+        X = (State(recs["p"][-1], recs["v"][-1], recs["R"][-1], recs["w"][-1]), Ext(recs["u"][-1], recs["u_dot"][-1]))
+    recs = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a], axis=0), *parts)
+    return SimResult.from_records(recs, alive=alive, t_fail=t_fail, plant=plant,
                                   compile_time=compile_time, run_time=run_time,
-                                  dt=dt, control_rate=control_rate)
+                                  dt=dt, control_rate=control_rate,
+                                  meta={"thrust_axis": np.asarray(plant.body.thrust_axis).tolist()})
+
+
+def _chunks(n_records: int, target: int = 20) -> int:
+    """A divisor of n_records near ``target`` (chunks of one compiled shape)."""
+    best = 1
+    for d in range(1, min(n_records, 4 * target) + 1):
+        if n_records % d == 0 and abs(d - target) < abs(best - target):
+            best = d
+    return best
