@@ -75,6 +75,23 @@ def _taylor(coeffs, s, k):
     return out
 
 
+def redesign_level1(eta, eps, M1, z1):
+    """The a_d redesign term −η1 M1 n_ε1(M1ᵀz1) (errata 14) and n1."""
+    n1 = n_eps(M1.T @ z1, eps)
+    return -eta * (M1 @ n1), n1
+
+
+def redesign_level2(eta, eps, M2, z2):
+    """The b_d redesign term −η2 M2 n_ε2(M2ᵀz2) (errata 15) and n2."""
+    n2 = n_eps(M2.T @ z2, eps)
+    return -eta * (M2 @ n2), n2
+
+
+def redesign_torque(eta, eps, y):
+    """ν = −η3 n_ε3(y), y = J⁻¹êRᵀz2 (errata 16)."""
+    return -eta * n_eps(y, eps)
+
+
 def _bt(params, y6):
     """Bᵀ y for y ∈ ℝ⁶ (B = [0; I/m])."""
     return y6[3:] / params.mass
@@ -120,7 +137,7 @@ def _a_desired(params, ref, s, x, R, u):
     M1 = jax.jacfwd(gd_fn, argnums=1)(s, x)[:, 3:] / params.mass
     if params.redesign is not None:
         rd = params.redesign
-        a = a - rd.eta_at(1, x[:3], x[3:]) * (M1 @ n_eps(M1.T @ z1, rd.eps[1]))
+        a = a + redesign_level1(rd.eta_at(1, x[:3], x[3:]), rd.eps[1], M1, z1)[0]
     return a, (gd, z0, z1, M1)
 
 
@@ -144,9 +161,9 @@ def _levels_general(params, ref, x, R, w, u, u_dot):
         p, v = x[:3], x[3:]
         eta = jnp.stack([rd.eta_at(0, p, v), rd.eta_at(1, p, v), rd.eta_at(2, p, v)])
         n0 = n_eps(_bt(params, params.P @ z0), rd.eps[0])
-        n1 = n_eps(M1.T @ z1, rd.eps[1])
-        n2 = n_eps(M2.T @ z2, rd.eps[2])
-        b = b - eta[2] * (M2 @ n2)
+        _, n1 = redesign_level1(eta[1], rd.eps[1], M1, z1)
+        term2, n2 = redesign_level2(eta[2], rd.eps[2], M2, z2)
+        b = b + term2
     return dict(gd=gd, z0=z0, z1=z1, z2=z2, b=b, M1=M1, M2=M2, n=(n0, n1, n2), eta=eta)
 
 
@@ -234,7 +251,7 @@ def law(params, t, state, ext, ref, disturbance=None):
     y = Jinv @ jnp.cross(e, R.T @ z2)
     if params.redesign is not None:
         rd = params.redesign
-        nu = -rd.eta_at(3, state.p, state.v, R, w) * n_eps(y, rd.eps[3])
+        nu = redesign_torque(rd.eta_at(3, state.p, state.v, R, w), rd.eps[3], y)
     else:
         nu = jnp.zeros(3, dtype=w.dtype)
     Jnu = Jinv @ nu

@@ -98,9 +98,11 @@ class MinimumSnap(Trajectory):
         c = self.coeffs[i]  # (8, 3)
         rows = []
         for j in range(5):
-            k = np.arange(j, _NC)
-            fac = np.array([factorial(kk) / factorial(kk - j) for kk in k])
-            val = jnp.sum((fac * tau ** (k - j))[:, None] * c[j:], axis=0) / h**j
+            # Horner on the j-th derivative's coefficients c_k k!/(k−j)!, k ≥ j
+            val = jnp.zeros(3, dtype=c.dtype)
+            for k in range(_NC - 1, j - 1, -1):
+                val = val * tau + c[k] * (factorial(k) / factorial(k - j))
+            val = val / h**j
             if j > 0:
                 val = jnp.where(inside, val, 0.0)
             rows.append(val)
