@@ -1,0 +1,331 @@
+"""Load a scenario (a built-in name or a TOML file), apply overrides, validate, and
+build the objects that :func:`thrusttrack.simulate` takes."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.resources
+import math
+import os
+import tomllib
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import so3, trajectories
+from ..body import RigidBody, State
+from ..disturbances import BandLimited, Constant, Sinusoids, Sum, Wind
+from ..errors import ParameterError
+from ..forces import Gravity, LinearDrag, QuadraticDrag
+from ..laws import Backstepping, Heading, Redesign
+from ..plant import Limits, Plant
+from .schema import ScenarioError, validate
+from .tomlio import apply_overrides, dumps, parse_override
+
+__all__ = ["Scenario", "Setup", "load", "loads", "builtin_names", "builtin_text"]
+
+BUILTINS = ("quadrotor", "nanosat", "nanosat-bounded")
+
+
+def builtin_names() -> tuple[str, ...]:
+    """The names of the scenarios shipped with thrusttrack."""
+    return BUILTINS
+
+
+def builtin_text(name: str) -> str:
+    """The TOML text of a built-in scenario (with its comments)."""
+    if name not in BUILTINS:
+        raise ScenarioError("", f"unknown built-in scenario; the built-ins are {', '.join(BUILTINS)}", name,
+                            source="scenario")
+    return importlib.resources.files(__package__).joinpath(f"{name}.toml").read_text(encoding="utf-8")
+
+
+class Setup(NamedTuple):
+    """Everything a run needs: ``simulate(controller, state0, plant=plant, **sim)``."""
+
+    controller: Backstepping
+    plant: Plant
+    state0: State
+    sim: dict
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """A validated scenario.
+
+    name : the scenario's name (the built-in name, or the file's stem)
+    source : where it came from, as shown in messages (``quadrotor.toml (built-in)`` or the path)
+    config : the resolved scenario, every default filled in (a nested dict)
+    overrides : the ``--set`` texts that were applied, in order
+    """
+
+    name: str
+    source: str
+    config: dict
+    overrides: tuple = ()
+    setup: Setup | None = dataclasses.field(default=None, repr=False, compare=False)
+
+    @property
+    def description(self) -> str:
+        return self.config.get("description", "")
+
+    def to_toml(self) -> str:
+        """The resolved scenario as TOML (reads back to the same scenario)."""
+        head = f"thrusttrack scenario '{self.name}', resolved from {self.source}"
+        if self.overrides:
+            head += "\nwith --set " + " --set ".join(self.overrides)
+        head += "\nevery default is filled in; units and ranges: docs/scenarios.md"
+        return dumps(self.config, header=head)
+
+    def build(self) -> Setup:
+        """The controller, plant, initial state and simulate() options (built once: they are immutable)."""
+        if self.setup is not None:
+            return self.setup
+        try:
+            return _build(self.config)
+        except ScenarioError as err:
+            raise err.with_source(self.source) from None
+
+    def simulate(self, progress=None):
+        """Run the scenario; returns a :class:`thrusttrack.SimResult`."""
+        from ..simulate import simulate
+
+        setup = self.build()
+        try:
+            return simulate(setup.controller, setup.state0, plant=setup.plant, progress=progress, **setup.sim)
+        except ScenarioError:
+            raise
+        except ParameterError as err:
+            key = f"simulation.{err.field}" if err.field in ("t_final", "dt", "control_rate", "record_every") else err.field
+            raise ScenarioError(key, _bare_message(err), err.value, self.source) from None
+
+
+def load(name_or_path, overrides=()) -> Scenario:
+    """Load a built-in scenario by name (``"quadrotor"``) or a TOML file by path.
+
+    A bare name is a built-in; a name with a path separator or ending in ``.toml``
+    is a file. ``overrides`` are ``"key=value"`` texts (as ``--set`` takes them).
+    Raises :class:`ScenarioError` (a ``ParameterError``) naming the file and key.
+    """
+    text = str(name_or_path)
+    is_path = os.sep in text or (os.altsep and os.altsep in text) or text.endswith(".toml")
+    if not is_path:
+        if text not in BUILTINS:
+            raise ScenarioError("", f"unknown scenario; the built-ins are {', '.join(BUILTINS)}, "
+                                    "or give the path of a .toml file", text, source="scenario")
+        return loads(builtin_text(text), name=text, source=f"{text}.toml (built-in)", overrides=overrides)
+    try:
+        with open(text, "rb") as fh:
+            data = fh.read()
+    except OSError as exc:
+        raise ScenarioError("", f"cannot read the scenario file ({exc.strerror})", source=text) from None
+    try:
+        body = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ScenarioError("", "is not UTF-8 text (a TOML file must be UTF-8)", source=text) from None
+    stem = os.path.splitext(os.path.basename(text))[0]
+    return loads(body, name=stem, source=text, overrides=overrides)
+
+
+def loads(text: str, *, name: str = "scenario", source: str = "<string>", overrides=()) -> Scenario:
+    """Parse, override and validate scenario TOML ``text``."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError("", f"is not valid TOML: {exc}", source=source) from None
+    parsed = [parse_override(o) for o in overrides]
+    try:
+        raw = apply_overrides(raw, parsed)
+    except ScenarioError as err:
+        raise err.with_source(source + f" ({err.source})") from None
+    try:
+        config = validate(raw)
+        setup = _build(config)  # every object constructs: fail here, not mid-run
+    except ScenarioError as err:
+        raise err.with_source(_label(source, err.field, overrides, parsed)) from None
+    return Scenario(name=name, source=source, config=config, overrides=tuple(overrides), setup=setup)
+
+
+def _label(source: str, key: str, texts, parsed) -> str:
+    """The file, and the --set that touched ``key`` if one did."""
+    for text, (k, _) in zip(reversed(list(texts)), reversed(parsed)):
+        if key == k or key.startswith(k + ".") or k.startswith(key + "."):
+            return f"{source} (--set {text})"
+    return source
+
+
+def _bare_message(err: ParameterError) -> str:
+    s = str(err)
+    prefix = f"{err.field}: "
+    s = s[len(prefix):] if s.startswith(prefix) else s
+    if err.value is not None:
+        tail = s.rfind(" (got ")
+        s = s[:tail] if tail >= 0 else s
+    return s
+
+
+# ----------------------------------------------------------------------------
+# objects from the resolved scenario
+# ----------------------------------------------------------------------------
+
+class _section:
+    """Re-raise a library ParameterError as a ScenarioError under ``key``."""
+
+    def __init__(self, key: str):
+        self.key = key
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, typ, exc, tb):
+        if exc is not None and isinstance(exc, ParameterError) and not isinstance(exc, ScenarioError):
+            raise ScenarioError(self.key, f"{exc.field}: {_bare_message(exc)}", exc.value) from None
+        return False
+
+
+def _forces(gravity, linear, quadratic) -> list:
+    out = []
+    if gravity > 0:
+        out.append(Gravity(gravity))
+    if np.any(np.asarray(linear) > 0):
+        out.append(LinearDrag(linear))
+    if quadratic > 0:
+        out.append(QuadraticDrag(quadratic))
+    return out
+
+
+def _heading(ref: dict):
+    if "yaw_deg" in ref:
+        return trajectories.ConstantYaw(math.radians(ref["yaw_deg"]))
+    if "heading" in ref:
+        return trajectories.Direction(ref["heading"])
+    return None
+
+
+def _trajectory(ref: dict):
+    h = _heading(ref)
+    shape = ref["shape"]
+    T = trajectories
+    with _section("reference"):
+        if shape == "setpoint":
+            return T.Setpoint(ref["point"], heading=h)
+        if shape == "circle":
+            return T.Circle(ref["radius"], ref["period"], ref["center"], heading=h)
+        if shape == "helix":
+            return T.Helix(ref["radius"], ref["period"], ref["climb"], ref["center"], heading=h)
+        if shape == "figure_eight":
+            return T.FigureEight(a=ref["a"], b=ref["b"], period=ref["period"], center=ref["center"], c=ref["c"], heading=h)
+        if shape == "lissajous":
+            return T.Lissajous(ref["amplitude"], ref["omega"], ref["phase"], ref["center"], ref["velocity"], heading=h)
+        if shape == "waypoints":
+            return T.MinimumSnap(ref["waypoints"], ref["times"], heading=h)
+    raise AssertionError(shape)  # the schema allows only the shapes above
+
+
+def _disturbance(cfg: dict, plant_quadratic_drag: float):
+    d = cfg.get("disturbance", {})
+    parts = []
+    with _section("disturbance"):
+        if "constant" in d:
+            parts.append(Constant(d["constant"]["force"], d["constant"]["torque"]))
+        if "sinusoids" in d:
+            s = d["sinusoids"]
+            parts.append(Sinusoids(s["amplitudes"], s["frequencies"], s.get("phases"), s.get("torque_amplitudes")))
+        if "band_limited" in d:
+            b = d["band_limited"]
+            parts.append(BandLimited(bound=b["bound"], band=tuple(b["band"]), seed=b["seed"], n_modes=b["n_modes"],
+                                     rms=b["rms"], torque_bound=b["torque_bound"]))
+        if "wind" in d:
+            if not plant_quadratic_drag > 0:
+                raise ScenarioError("disturbance.wind", "acts through the plant's quadratic drag: set "
+                                    "forces.quadratic_drag (or plant.quadratic_drag) > 0")
+            w = d["wind"]
+            parts.append(Wind(plant_quadratic_drag, w["steady"], w["gust_rms"], tuple(w["gust_band"]), w["seed"]))
+    if not parts:
+        return None
+    return parts[0] if len(parts) == 1 else Sum(tuple(parts))
+
+
+def _redesign(ctl: dict, dist):
+    rd = ctl.get("redesign")
+    if rd is None:
+        return None
+    eta = rd["eta"]
+    if eta == "bound":
+        if dist is None:
+            eta = [0.0, 0.0, 0.0, 0.0]
+        else:
+            rho_w = float(getattr(dist, "rho_w", 0.0))
+            rho = float(getattr(dist, "rho", math.inf))
+            if math.isfinite(rho):
+                eta = [rho, rho, rho, rho_w]
+            else:  # a state-dependent bound (wind): η_i(p, v)
+                fn = dist.rho_at
+                eta = [lambda p, v: fn(p, v)] * 3 + [rho_w]
+    with _section("controller.redesign"):
+        return Redesign(eta=tuple(eta), eps=rd["eps"])
+
+
+@jax.jit
+def _start(traj, rpy, axis, angle):
+    """p_d(0), ṗ_d(0), and R from roll/pitch/yaw and from axis-angle (one compiled call, not ~70 eager ops)."""
+    ref = traj.reference(jnp.zeros(())).p
+    R_rpy = so3.rot_z(rpy[2]) @ so3.rot_y(rpy[1]) @ so3.rot_x(rpy[0])
+    return ref[0], ref[1], R_rpy, so3.from_axis_angle(axis, angle)
+
+
+def _initial_state(ini: dict, traj) -> State:
+    rpy = np.radians(ini.get("rpy_deg", [0.0, 0.0, 0.0]))
+    axis = np.asarray(ini.get("axis", [1.0, 0.0, 0.0]), dtype=float)
+    angle = math.radians(ini.get("angle_deg", 0.0))
+    pd0, vd0, R_rpy, R_axis = (np.asarray(a) for a in _start(traj, jnp.asarray(rpy), jnp.asarray(axis), jnp.asarray(angle)))
+    if "position" in ini:
+        p = np.asarray(ini["position"], dtype=float)
+    else:
+        p = pd0 + np.asarray(ini.get("position_offset", [0.0, 0.0, 0.0]), dtype=float)
+    if "velocity_offset" in ini:
+        v = vd0 + np.asarray(ini["velocity_offset"], dtype=float)
+    else:
+        v = np.asarray(ini.get("velocity", [0.0, 0.0, 0.0]), dtype=float)
+    R = R_axis if "axis" in ini else R_rpy
+    return State(p, v, R, np.asarray(ini["angular_velocity"], dtype=float))
+
+
+def _build(cfg: dict) -> Setup:
+    veh, frc, ctl = cfg["vehicle"], cfg["forces"], cfg["controller"]
+    with _section("vehicle"):
+        body = RigidBody(veh["mass"], veh["inertia"], veh["thrust_axis"])
+    forces = _forces(frc["gravity"], frc["linear_drag"], frc["quadratic_drag"])
+    traj = _trajectory(cfg["reference"])
+
+    truth = cfg.get("plant", {})
+    with _section("plant"):
+        pbody = RigidBody(truth.get("mass", veh["mass"]), truth.get("inertia", veh["inertia"]), veh["thrust_axis"])
+    pq = truth.get("quadratic_drag", frc["quadratic_drag"])
+    pforces = _forces(truth.get("gravity", frc["gravity"]), truth.get("linear_drag", frc["linear_drag"]), pq)
+    dist = _disturbance(cfg, pq)
+
+    heading = None
+    if "heading" in ctl:
+        with _section("controller.heading"):
+            heading = Heading(kphi=ctl["heading"]["kphi"], ks=ctl["heading"]["ks"])
+    with _section("controller"):
+        controller = Backstepping(body, traj, forces=forces, kp=ctl["kp"], kd=ctl["kd"], k1=ctl["k1"], k2=ctl["k2"],
+                                  Q=ctl.get("Q"), redesign=_redesign(ctl, dist), heading=heading,
+                                  rate_damping=ctl["rate_damping"], heading_axis=ctl.get("heading_axis"))
+
+    limits = None
+    if "limits" in cfg and cfg["limits"]:
+        lim = cfg["limits"]
+        with _section("limits"):
+            limits = Limits(torque_max=lim.get("torque_max"), thrust_min=lim.get("thrust_min"),
+                            thrust_max=lim.get("thrust_max"))
+    with _section("plant"):
+        plant = Plant(body=pbody, forces=tuple(pforces), disturbance=dist, limits=limits)
+
+    state0 = _initial_state(cfg["initial"], traj)
+    s = cfg["simulation"]
+    sim = dict(t_final=s["t_final"], dt=s["dt"], record_every=s["record_every"], control_rate=s.get("control_rate"))
+    return Setup(controller, plant, state0, sim)

@@ -1,0 +1,632 @@
+"""The scenario schema: every key, its units and what is allowed, and the validator.
+
+A scenario is a TOML document (a nested dict once parsed). :func:`validate` checks
+it against :data:`SCHEMA` and returns the *resolved* scenario: the same nested dict
+with every default filled in and every number a ``float`` (or ``int`` where an
+integer is required), in schema order. Any problem raises :class:`ScenarioError`
+naming the dotted key (``vehicle.mass``) and what is allowed.
+
+The schema is declarative (small field classes below), so the validator, the
+resolved output and the documentation table (:func:`schema_rows`) come from one
+place.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from ..errors import ParameterError
+
+__all__ = ["ScenarioError", "SCHEMA", "validate", "schema_rows", "alternatives"]
+
+
+class ScenarioError(ParameterError):
+    """A bad scenario: names the file (or ``--set``), the dotted key and what is allowed.
+
+    ``str(err)`` is one line: ``"<source>: <key>: <message> (got <value>)"``.
+    ``field`` is the dotted key, ``source`` the file.
+    """
+
+    def __init__(self, key: str, message: str, value=None, source: str = "<scenario>"):
+        super().__init__(f"{source}: {key}" if key else source, message, value)
+        self.field = key
+        self.source = source
+        self.message = message
+
+    def with_source(self, source: str) -> "ScenarioError":
+        return ScenarioError(self.field, self.message, self.value, source)
+
+
+class _Bad(Exception):
+    """Raised by a field check; the validator adds the key."""
+
+    def __init__(self, message: str, value=None):
+        super().__init__(message)
+        self.message = message
+        self.value = value
+
+
+REQUIRED = "required"
+OPTIONAL = "optional"   # may be absent; absent means "not used" (no default value)
+
+
+# ----------------------------------------------------------------------------
+# field kinds
+# ----------------------------------------------------------------------------
+
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def _range_text(lo, hi, lo_open, hi_open) -> str:
+    parts = []
+    if lo is not None:
+        parts.append(f"{'>' if lo_open else '≥'} {lo:g}")
+    if hi is not None:
+        parts.append(f"{'<' if hi_open else '≤'} {hi:g}")
+    return " and ".join(parts)
+
+
+@dataclass(frozen=True)
+class Field:
+    units: str = ""
+    doc: str = ""
+    default: Any = REQUIRED
+
+    def allowed(self) -> str:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def check(self, value):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _u(self) -> str:
+        return f" ({self.units})" if self.units else ""
+
+
+@dataclass(frozen=True)
+class Number(Field):
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def allowed(self) -> str:
+        r = _range_text(self.lo, self.hi, self.lo_open, self.hi_open)
+        return f"a finite number{' ' + r if r else ''}{self._u()}"
+
+    def check(self, value):
+        if not _is_number(value):
+            raise _Bad(f"must be {self.allowed()}", value)
+        return _check_range(float(value), self, value)
+
+
+def _check_range(x: float, f, shown) -> float:
+    if not math.isfinite(x):
+        raise _Bad(f"must be {f.allowed()}", shown)
+    bad = ((f.lo is not None and (x <= f.lo if f.lo_open else x < f.lo))
+           or (f.hi is not None and (x >= f.hi if f.hi_open else x > f.hi)))
+    if bad:
+        raise _Bad(f"must be {f.allowed()}", shown)
+    return x
+
+
+@dataclass(frozen=True)
+class Integer(Field):
+    lo: int | None = None
+
+    def allowed(self) -> str:
+        return f"an integer{' ≥ %d' % self.lo if self.lo is not None else ''}{self._u()}"
+
+    def check(self, value):
+        if not isinstance(value, int) or isinstance(value, bool) or (self.lo is not None and value < self.lo):
+            raise _Bad(f"must be {self.allowed()}", value)
+        return int(value)
+
+
+@dataclass(frozen=True)
+class Vector(Field):
+    """``n`` numbers (or, with ``scalar_ok``, one number meaning all ``n``)."""
+
+    n: int = 3
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    scalar_ok: bool = False
+    nonzero: bool = False
+
+    def allowed(self) -> str:
+        r = _range_text(self.lo, self.hi, self.lo_open, self.hi_open)
+        each = f", each {r}" if r else ""
+        what = f"a number or a list of {self.n} numbers" if self.scalar_ok else f"a list of {self.n} numbers"
+        nz = ", not all zero" if self.nonzero else ""
+        return f"{what}{each}{nz}{self._u()}"
+
+    def check(self, value):
+        if self.scalar_ok and _is_number(value):
+            return _check_range(float(value), self, value)
+        if not (isinstance(value, list) and len(value) == self.n and all(_is_number(x) for x in value)):
+            raise _Bad(f"must be {self.allowed()}", value)
+        out = []
+        for x in value:
+            try:
+                out.append(_check_range(float(x), self, value))
+            except _Bad:
+                raise _Bad(f"must be {self.allowed()}", value) from None
+        if self.nonzero and not any(out):
+            raise _Bad(f"must be {self.allowed()}", value)
+        return out
+
+
+@dataclass(frozen=True)
+class SPDMatrix(Field):
+    """``n`` positive diagonal entries, or a symmetric positive-definite n×n matrix."""
+
+    n: int = 3
+
+    def allowed(self) -> str:
+        return (f"a list of {self.n} numbers > 0 (the diagonal) or a symmetric positive-definite "
+                f"{self.n}×{self.n} matrix (a list of {self.n} rows){self._u()}")
+
+    def check(self, value):
+        n = self.n
+        if isinstance(value, list) and len(value) == n and all(_is_number(x) for x in value):
+            diag = [float(x) for x in value]
+            if all(math.isfinite(x) and x > 0 for x in diag):
+                return diag
+            raise _Bad(f"must be {self.allowed()}", value)
+        if (isinstance(value, list) and len(value) == n
+                and all(isinstance(r, list) and len(r) == n and all(_is_number(x) for x in r) for r in value)):
+            M = np.asarray(value, dtype=float)
+            scale = max(float(np.max(np.abs(M))), 1e-300)
+            if (np.all(np.isfinite(M)) and np.max(np.abs(M - M.T)) <= 1e-12 * scale
+                    and np.linalg.eigvalsh(0.5 * (M + M.T))[0] > 0):
+                return [[float(x) for x in r] for r in value]
+        raise _Bad(f"must be {self.allowed()}", value)
+
+
+@dataclass(frozen=True)
+class Choice(Field):
+    options: tuple = ()
+
+    def allowed(self) -> str:
+        return "one of " + ", ".join(f'"{o}"' for o in self.options)
+
+    def check(self, value):
+        if not isinstance(value, str) or value not in self.options:
+            raise _Bad(f"must be {self.allowed()}", value)
+        return value
+
+
+@dataclass(frozen=True)
+class Text(Field):
+    def allowed(self) -> str:
+        return "a string"
+
+    def check(self, value):
+        if not isinstance(value, str):
+            raise _Bad("must be a string", value)
+        return value
+
+
+@dataclass(frozen=True)
+class Points(Field):
+    """K ≥ 2 points of 3 coordinates."""
+
+    def allowed(self) -> str:
+        return f"a list of K ≥ 2 points [x, y, z]{self._u()}"
+
+    def check(self, value):
+        ok = (isinstance(value, list) and len(value) >= 2
+              and all(isinstance(r, list) and len(r) == 3 and all(_is_number(x) and math.isfinite(x) for x in r)
+                      for r in value))
+        if not ok:
+            raise _Bad(f"must be {self.allowed()}", value)
+        return [[float(x) for x in r] for r in value]
+
+
+@dataclass(frozen=True)
+class Increasing(Field):
+    """A strictly increasing list of ≥ 2 numbers."""
+
+    def allowed(self) -> str:
+        return f"a strictly increasing list of ≥ 2 numbers{self._u()}"
+
+    def check(self, value):
+        ok = (isinstance(value, list) and len(value) >= 2
+              and all(_is_number(x) and math.isfinite(x) for x in value)
+              and all(b > a for a, b in zip(value, value[1:])))
+        if not ok:
+            raise _Bad(f"must be {self.allowed()}", value)
+        return [float(x) for x in value]
+
+
+@dataclass(frozen=True)
+class Eta(Field):
+    """Redesign gains: 4 numbers ≥ 0, or "bound" (the disturbance's own bounds)."""
+
+    def allowed(self) -> str:
+        return ('a list of 4 numbers ≥ 0 [η0, η1, η2 in N, η3 in N·m], or "bound" '
+                "(η0..η2 = the disturbance force bound ρ, η3 = its torque bound ρ_ω)")
+
+    def check(self, value):
+        if value == "bound":
+            return value
+        if isinstance(value, list) and len(value) == 4 and all(_is_number(x) and math.isfinite(x) and x >= 0 for x in value):
+            return [float(x) for x in value]
+        raise _Bad(f"must be {self.allowed()}", value)
+
+
+@dataclass(frozen=True)
+class Table:
+    """A TOML table. ``fields`` in order; ``variant`` names a Choice field whose value
+    selects extra fields from ``variants``; ``exclusive`` lists groups of keys of
+    which at most one may be given; ``post`` checks relations between keys."""
+
+    fields: dict
+    doc: str = ""
+    default: Any = REQUIRED       # REQUIRED, or OPTIONAL (absent: not used), or {} (absent: defaults)
+    variant: str | None = None
+    variants: dict = field(default_factory=dict)
+    exclusive: tuple = ()
+    companions: dict = field(default_factory=dict)   # key -> keys that belong to the same alternative
+    post: Callable | None = None
+
+    def fields_for(self, raw: dict) -> dict:
+        if self.variant is None:
+            return dict(self.fields)
+        out = dict(self.fields)
+        out.update(self.variants.get(raw.get(self.variant), {}))
+        return out
+
+
+# ----------------------------------------------------------------------------
+# the schema
+# ----------------------------------------------------------------------------
+
+def _vec3(units, doc, default=REQUIRED, **kw):
+    return Vector(units=units, doc=doc, default=default, n=3, **kw)
+
+
+_MASS = dict(units="kg", lo=0.0, lo_open=True)
+_INERTIA_DOC = "principal moments of inertia, or the full matrix, body frame"
+
+
+def _post_limits(t: dict):
+    lo, hi = t.get("thrust_min"), t.get("thrust_max")
+    if lo is not None and hi is not None and not lo < hi:
+        raise ScenarioError("limits.thrust_max", f"must be > limits.thrust_min = {lo:g} N", hi)
+
+
+def _post_simulation(t: dict):
+    if t["dt"] > t["t_final"]:
+        raise ScenarioError("simulation.dt", f"must be ≤ simulation.t_final = {t['t_final']:g} s", t["dt"])
+    if "control_rate" in t:
+        ratio = 1.0 / (t["control_rate"] * t["dt"])
+        if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-6 * ratio:
+            raise ScenarioError("simulation.control_rate",
+                                f"the control period must be a whole number ≥ 1 of steps dt = {t['dt']:g} s "
+                                f"(1/(control_rate·dt) = {ratio:.6g})", t["control_rate"])
+
+
+def _post_reference(t: dict):
+    if t["shape"] == "waypoints" and len(t["times"]) != len(t["waypoints"]):
+        raise ScenarioError("reference.times", f"must have one time per waypoint ({len(t['waypoints'])} numbers)", t["times"])
+
+
+def _post_initial(t: dict):
+    if ("axis" in t) != ("angle_deg" in t):
+        missing = "initial.angle_deg" if "axis" in t else "initial.axis"
+        raise ScenarioError(missing, "initial.axis and initial.angle_deg go together (axis-angle attitude)")
+
+
+def _post_band(t: dict, key: str, band_key: str):
+    lo, hi = t[band_key]
+    if not lo < hi:
+        raise ScenarioError(f"{key}.{band_key}", "must be [f_low, f_high] with 0 ≤ f_low < f_high (Hz)", t[band_key])
+
+
+def _post_sinusoids(t: dict):
+    K = len(t["amplitudes"])
+    for k in ("frequencies", "phases"):
+        if k in t and len(t[k]) != K:
+            raise ScenarioError(f"disturbance.sinusoids.{k}", f"must have one entry per row of amplitudes ({K})", t[k])
+    if "torque_amplitudes" in t and len(t["torque_amplitudes"]) != K:
+        raise ScenarioError("disturbance.sinusoids.torque_amplitudes", f"must have {K} rows [x, y, z], like amplitudes", t["torque_amplitudes"])
+
+
+@dataclass(frozen=True)
+class NumberList(Field):
+    """A list of ≥ 1 numbers (length checked against another key in ``post``)."""
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def allowed(self) -> str:
+        r = _range_text(self.lo, self.hi, self.lo_open, self.hi_open)
+        return f"a list of numbers{', each ' + r if r else ''}{self._u()}"
+
+    def check(self, value):
+        if not (isinstance(value, list) and value and all(_is_number(x) for x in value)):
+            raise _Bad(f"must be {self.allowed()}", value)
+        try:
+            return [_check_range(float(x), self, value) for x in value]
+        except _Bad:
+            raise _Bad(f"must be {self.allowed()}", value) from None
+
+
+@dataclass(frozen=True)
+class Rows(Field):
+    """A list of ≥ 1 rows [x, y, z]."""
+
+    def allowed(self) -> str:
+        return f"a list of rows [x, y, z]{self._u()}"
+
+    def check(self, value):
+        ok = (isinstance(value, list) and value
+              and all(isinstance(r, list) and len(r) == 3 and all(_is_number(x) and math.isfinite(x) for x in r) for r in value))
+        if not ok:
+            raise _Bad(f"must be {self.allowed()}", value)
+        return [[float(x) for x in r] for r in value]
+
+
+_BAND = dict(n=2, lo=0.0, units="Hz")
+
+DISTURBANCE = Table(doc="the plant's unknown force δ (world) and torque δ_ω (body); the parts present are summed",
+                    default=OPTIONAL, fields={
+    "constant": Table(default=OPTIONAL, doc="a constant force and torque", fields={
+        "force": _vec3("N", "world-frame force", default=[0.0, 0.0, 0.0]),
+        "torque": _vec3("N·m", "body-frame torque", default=[0.0, 0.0, 0.0]),
+    }),
+    "sinusoids": Table(default=OPTIONAL, post=_post_sinusoids,
+                       doc="δ(t) = Σ_k A_k sin(2π f_k t + φ_k), δ_ω likewise", fields={
+        "amplitudes": Rows(units="N", doc="K rows A_k (world)"),
+        "frequencies": NumberList(units="Hz", lo=0.0, doc="K frequencies f_k"),
+        "phases": NumberList(units="rad", default=OPTIONAL, doc="K phases φ_k (absent: 0)"),
+        "torque_amplitudes": Rows(units="N·m", default=OPTIONAL, doc="K rows (body; absent: no torque)"),
+    }),
+    "band_limited": Table(default=OPTIONAL, post=lambda t: _post_band(t, "disturbance.band_limited", "band"),
+                          doc="seeded band-limited random force (and torque), strictly bounded", fields={
+        "bound": Number(units="N", lo=0.0, doc="‖δ‖ < bound"),
+        "band": Vector(doc="[f_low, f_high]", default=[0.05, 1.0], **_BAND),
+        "seed": Integer(lo=0, default=0, doc="random seed (same seed, same signal)"),
+        "n_modes": Integer(lo=1, default=16, doc="number of sinusoidal modes"),
+        "rms": Number(lo=0.0, lo_open=True, default=0.5, doc="RMS before saturation, as a fraction of the bound"),
+        "torque_bound": Number(units="N·m", lo=0.0, default=0.0, doc="‖δ_ω‖ < torque_bound"),
+    }),
+    "wind": Table(default=OPTIONAL, post=lambda t: _post_band(t, "disturbance.wind", "gust_band"),
+                  doc="wind through the plant's quadratic drag (needs a plant quadratic drag > 0)", fields={
+        "steady": _vec3("m/s", "steady wind (world)", default=[0.0, 0.0, 0.0]),
+        "gust_rms": Number(units="m/s", lo=0.0, default=0.0, doc="gust RMS"),
+        "gust_band": Vector(doc="gust band [f_low, f_high]", default=[0.05, 0.5], **_BAND),
+        "seed": Integer(lo=0, default=0, doc="random seed of the gusts"),
+    }),
+})
+
+_POS = dict(units="m")
+SHAPES = {
+    "setpoint": {
+        "point": _vec3("m", "the held position (world)", default=[0.0, 0.0, 0.0]),
+    },
+    "circle": {
+        "radius": Number(units="m", lo=0.0, lo_open=True, doc="radius"),
+        "period": Number(units="s", lo=0.0, lo_open=True, doc="time per revolution"),
+        "center": _vec3("m", "centre (world); the circle is horizontal", default=[0.0, 0.0, 0.0]),
+    },
+    "helix": {
+        "radius": Number(units="m", lo=0.0, lo_open=True, doc="radius"),
+        "period": Number(units="s", lo=0.0, lo_open=True, doc="time per revolution"),
+        "climb": Number(units="m/s", doc="climb rate along world z"),
+        "center": _vec3("m", "centre at t = 0 (world)", default=[0.0, 0.0, 0.0]),
+    },
+    "figure_eight": {
+        "a": Number(units="m", doc="x amplitude: x = cx + a sin(Ωt), Ω = 2π/period"),
+        "b": Number(units="m", doc="y amplitude: y = cy + b sin(2Ωt)"),
+        "c": Number(units="m", default=0.0, doc="z amplitude: z = cz + c sin(Ωt)"),
+        "period": Number(units="s", lo=0.0, lo_open=True, doc="time per figure eight"),
+        "center": _vec3("m", "centre (world)", default=[0.0, 0.0, 0.0]),
+    },
+    "lissajous": {
+        "amplitude": _vec3("m", "per-axis amplitude: p = center + velocity·t + amplitude·sin(omega·t + phase)"),
+        "omega": _vec3("rad/s", "per-axis angular frequency"),
+        "phase": _vec3("rad", "per-axis phase", default=[0.0, 0.0, 0.0]),
+        "center": _vec3("m", "centre (world)", default=[0.0, 0.0, 0.0]),
+        "velocity": _vec3("m/s", "constant drift velocity", default=[0.0, 0.0, 0.0]),
+    },
+    "waypoints": {
+        "waypoints": Points(units="m", doc="minimum-snap waypoints (world), at rest at the first and last"),
+        "times": Increasing(units="s", doc="one time per waypoint"),
+    },
+}
+
+REFERENCE = Table(doc="the reference path p_d(t) and heading", variant="shape", variants=SHAPES,
+                  exclusive=(("yaw_deg", "heading"),), post=_post_reference, fields={
+    "shape": Choice(options=tuple(SHAPES), doc="the built-in shape; its keys are listed below"),
+    "yaw_deg": Number(units="deg", default=OPTIONAL, doc="constant desired yaw ψ: h_d = (cos ψ, sin ψ, 0)"),
+    "heading": _vec3("", "constant desired heading direction h_d (world)", default=OPTIONAL, nonzero=True),
+})
+
+SCHEMA = Table(doc="a thrusttrack scenario", fields={
+    "description": Text(default="", doc="one line shown by `thrusttrack scenarios`"),
+    "vehicle": Table(doc="the controller's model of the vehicle (and the plant's, unless [plant] overrides)", fields={
+        "mass": Number(doc="mass m", **_MASS),
+        "inertia": SPDMatrix(units="kg·m²", doc=_INERTIA_DOC),
+        "thrust_axis": _vec3("", "body-fixed thrust direction e (normalised)", nonzero=True),
+    }),
+    "forces": Table(default={}, doc="known forces, in the controller's model and the plant", fields={
+        "gravity": Number(units="m/s²", lo=0.0, default=0.0, doc="f = m·(0, 0, −g); 0: none"),
+        "linear_drag": Vector(units="N·s/m", lo=0.0, scalar_ok=True, default=0.0, doc="f = −c v, per world axis; 0: none"),
+        "quadratic_drag": Number(units="N·s²/m²", lo=0.0, default=0.0, doc="f = −c‖v‖v; 0: none"),
+    }),
+    "plant": Table(default=OPTIONAL, doc="the truth where it differs from the model (absent keys: same as the model)", fields={
+        "mass": Number(default=OPTIONAL, doc="true mass", **_MASS),
+        "inertia": SPDMatrix(units="kg·m²", default=OPTIONAL, doc="true inertia"),
+        "gravity": Number(units="m/s²", lo=0.0, default=OPTIONAL, doc="true gravity"),
+        "linear_drag": Vector(units="N·s/m", lo=0.0, scalar_ok=True, default=OPTIONAL, doc="true linear drag"),
+        "quadratic_drag": Number(units="N·s²/m²", lo=0.0, default=OPTIONAL, doc="true quadratic drag"),
+    }),
+    "disturbance": DISTURBANCE,
+    "reference": REFERENCE,
+    "controller": Table(doc="the tracking law and its gains", fields={
+        "law": Choice(options=("backstepping",), default="backstepping", doc="the law (§III; §IV with [controller.redesign])"),
+        "kp": Vector(units="N/m", lo=0.0, lo_open=True, scalar_ok=True, doc="position gain, K = [diag(kp) | diag(kd)]"),
+        "kd": Vector(units="N·s/m", lo=0.0, lo_open=True, scalar_ok=True, doc="velocity gain"),
+        "k1": Number(units="1/s", lo=0.0, lo_open=True, doc="first backstepping gain"),
+        "k2": Number(units="1/s", lo=0.0, lo_open=True, doc="second backstepping gain"),
+        "Q": SPDMatrix(n=6, default=OPTIONAL, doc="Lyapunov weight (absent: identity); P solves the Lyapunov equation"),
+        "rate_damping": Number(units="1/s", lo=0.0, default=2.0, doc="damping of the rate about e when there is no heading control"),
+        "heading_axis": _vec3("", "body axis steered by the heading law (absent: the body axis least aligned with e)",
+                              default=OPTIONAL, nonzero=True),
+        "redesign": Table(default=OPTIONAL, doc="Lyapunov redesign (§IV, errata 14–17)", fields={
+            "eta": Eta(doc="bounds η0..η3"),
+            "eps": Vector(n=4, lo=0.0, lo_open=True, doc="boundary layers ε0..ε3, each in the units of the vector it normalises"),
+        }),
+        "heading": Table(default=OPTIONAL, doc="heading control about e (needs a heading in [reference])", fields={
+            "kphi": Number(units="1/s", lo=0.0, lo_open=True, default=4.0, doc="heading gain k_φ"),
+            "ks": Number(units="1/s", lo=0.0, lo_open=True, default=4.0, doc="heading rate gain k_s"),
+        }),
+    }),
+    "initial": Table(default={}, post=_post_initial, exclusive=(("position", "position_offset"),
+                                                               ("velocity", "velocity_offset"),
+                                                               ("rpy_deg", "axis")),
+                     companions={"axis": ("angle_deg",)},
+                     doc="the initial state at t = 0; the thrust starts at u = (Re)ᵀg_d, u̇ = 0", fields={
+        "position": _vec3("m", "absolute position (world)", default=OPTIONAL),
+        "position_offset": _vec3("m", "position minus p_d(0) (used when position is absent; default 0)", default=OPTIONAL),
+        "velocity": _vec3("m/s", "absolute velocity (world; used when velocity_offset is absent; default 0)", default=OPTIONAL),
+        "velocity_offset": _vec3("m/s", "velocity minus ṗ_d(0)", default=OPTIONAL),
+        "rpy_deg": _vec3("deg", "roll, pitch, yaw: R = R_z(yaw) R_y(pitch) R_x(roll) (default 0)", default=OPTIONAL),
+        "axis": _vec3("", "rotation axis (world = body at identity), with angle_deg", default=OPTIONAL, nonzero=True),
+        "angle_deg": Number(units="deg", default=OPTIONAL, doc="rotation angle about axis"),
+        "angular_velocity": _vec3("rad/s", "body angular velocity ω", default=[0.0, 0.0, 0.0]),
+    }),
+    "limits": Table(default=OPTIONAL, post=_post_limits, doc="actuator limits applied by the plant (anti-windup on u)", fields={
+        "torque_max": Vector(units="N·m", lo=0.0, lo_open=True, scalar_ok=True, default=OPTIONAL, doc="|τ_i| ≤ torque_max_i"),
+        "thrust_min": Number(units="N", lo=0.0, lo_open=True, default=OPTIONAL, doc="u ≥ thrust_min (> 0: no reverse thrust)"),
+        "thrust_max": Number(units="N", lo=0.0, lo_open=True, default=OPTIONAL, doc="u ≤ thrust_max"),
+    }),
+    "simulation": Table(post=_post_simulation, doc="the horizon and the step", fields={
+        "t_final": Number(units="s", lo=0.0, lo_open=True, doc="horizon (from t = 0)"),
+        "dt": Number(units="s", lo=0.0, lo_open=True, doc="RK4 step"),
+        "control_rate": Number(units="Hz", lo=0.0, lo_open=True, default=OPTIONAL,
+                               doc="sampled-data control (absent: continuous); 1/(rate·dt) must be whole"),
+        "record_every": Integer(lo=1, default=1, doc="record every k-th step (or control sample)"),
+    }),
+})
+
+
+# ----------------------------------------------------------------------------
+# validation
+# ----------------------------------------------------------------------------
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def validate(raw: dict) -> dict:
+    """The resolved scenario (defaults filled in), or :class:`ScenarioError`."""
+    return _table(SCHEMA, raw, "")
+
+
+def _table(spec: Table, raw, path: str) -> dict:
+    if not isinstance(raw, dict):
+        raise ScenarioError(path, "must be a table ([" + path + "] or {…})", raw)
+    if spec.variant is not None:
+        vkey = _join(path, spec.variant)
+        if spec.variant not in raw:
+            raise ScenarioError(vkey, f"is required: {spec.fields[spec.variant].allowed()}")
+        _value(spec.fields[spec.variant], raw[spec.variant], vkey)
+    fields = spec.fields_for(raw)
+    unknown = [k for k in raw if k not in fields]
+    if unknown:
+        where = f"in [{path}]" if path else "at the top level"
+        extra = ""
+        if spec.variant is not None:
+            extra = f' for {spec.variant} = "{raw.get(spec.variant)}"'
+        raise ScenarioError(_join(path, unknown[0]), f"unknown key; allowed {where}{extra}: {', '.join(fields)}")
+    for group in spec.exclusive:
+        given = [k for k in group if k in raw]
+        if len(given) > 1:
+            raise ScenarioError(_join(path, given[1]), f"give only one of {', '.join(_join(path, k) for k in group)}")
+    out = {}
+    for key, f in fields.items():
+        sub = _join(path, key)
+        if key in raw:
+            out[key] = _value(f, raw[key], sub)
+        elif f.default is REQUIRED:
+            what = "a table" if isinstance(f, Table) else f.allowed()
+            raise ScenarioError(sub, f"is required: {what}")
+        elif f.default is OPTIONAL:
+            continue
+        elif isinstance(f, Table):
+            out[key] = _table(f, {}, sub)
+        else:
+            out[key] = _value(f, f.default, sub)
+    if spec.post is not None:
+        spec.post(out)
+    return out
+
+
+def alternatives(key: str) -> list[str]:
+    """The dotted keys that setting ``key`` replaces: the other alternatives of its
+    exclusive group (``initial.position`` replaces ``initial.position_offset``)."""
+    parts = key.split(".")
+    spec, prefix = SCHEMA, ""
+    for part in parts[:-1]:
+        sub = spec.fields.get(part)
+        if not isinstance(sub, Table):
+            return []
+        spec, prefix = sub, _join(prefix, part)
+    leaf = parts[-1]
+    owner = next((k for k, comp in spec.companions.items() if leaf in comp), leaf)
+    out = []
+    for group in spec.exclusive:
+        if owner in group:
+            for other in group:
+                if other != owner:
+                    out.extend(_join(prefix, k) for k in (other, *spec.companions.get(other, ())))
+    return out
+
+
+def _value(f, value, key: str):
+    if isinstance(f, Table):
+        return _table(f, value, key)
+    try:
+        return f.check(value)
+    except _Bad as bad:
+        raise ScenarioError(key, bad.message, bad.value) from None
+
+
+# ----------------------------------------------------------------------------
+# documentation
+# ----------------------------------------------------------------------------
+
+def _default_text(f) -> str:
+    if f.default is REQUIRED:
+        return "required"
+    if f.default is OPTIONAL:
+        return "optional"
+    from .tomlio import value_text
+    return value_text(f.default)
+
+
+def schema_rows(spec: Table = SCHEMA, path: str = ""):
+    """(dotted key, allowed, default, doc) for every key, tables included (for the docs)."""
+    rows = []
+    for key, f in spec.fields.items():
+        sub = _join(path, key)
+        if isinstance(f, Table):
+            rows.append((f"[{sub}]", "table", "required" if f.default is REQUIRED else "optional", f.doc))
+            rows.extend(schema_rows(f, sub))
+        else:
+            rows.append((sub, f.allowed(), _default_text(f), f.doc))
+    for name, fields in spec.variants.items():
+        for key, f in fields.items():
+            rows.append((f"{_join(path, key)} ({spec.variant} = \"{name}\")", f.allowed(), _default_text(f), f.doc))
+    return rows
