@@ -1,0 +1,335 @@
+"""The ``thrusttrack`` command: run scenarios, list and show them.
+
+    thrusttrack run [SCENARIO|FILE] [--out DIR] [--set key=value ...] [--quiet] [--no-cache]
+    thrusttrack scenarios
+    thrusttrack show SCENARIO [--set key=value ...]
+
+Exit codes: 0 the run ended with status OK; 1 the run finished but its status is a
+failure (THRUST_REVERSED, NONFINITE, …; the outputs are written); 2 bad input (one
+line on stderr naming the file, the key and what is allowed; nothing written);
+3 the outputs could not be written. This module only wires the public API:
+:mod:`thrusttrack.scenarios` loads and runs, :class:`thrusttrack.SimResult` exports
+and plots.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+import time
+import warnings
+
+__all__ = ["main", "cache_dir", "OUTPUT_FILES"]
+
+OUTPUT_FILES = ("path3d.png", "histories.png", "timeseries.npz", "timeseries.csv", "summary.json", "scenario.toml")
+EXIT_OK, EXIT_FAILED_RUN, EXIT_BAD_INPUT, EXIT_OUTPUT = 0, 1, 2, 3
+PROGRESS_MIN_STEPS = 10_000   # "auto" shows the bar for runs of at least this many RK4 steps
+
+
+class _UsageError(Exception):
+    """Bad command-line usage (argparse); reported in one line with exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, no usage dump
+        raise _UsageError(f"{message} (see `{self.prog} --help`)")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="thrusttrack", description="Trajectory tracking of underactuated rigid bodies: "
+                "run the paper's scenarios or your own TOML files.")
+    from . import __version__
+    p.add_argument("--version", action="version", version=f"thrusttrack {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    r = sub.add_parser("run", help="simulate a scenario and write figures, data and a summary")
+    r.add_argument("scenario", nargs="?", default="quadrotor",
+                   help="a built-in name (see `thrusttrack scenarios`) or a .toml file; default: quadrotor")
+    r.add_argument("--out", metavar="DIR", help="output folder (default: ./thrusttrack-out/<scenario>)")
+    r.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[],
+                   help="override a scenario key, value in TOML syntax (e.g. controller.kp=5, "
+                        "reference.center=[0,0,2]); repeatable")
+    r.add_argument("--quiet", action="store_true", help="no progress bar and no summary table")
+    r.add_argument("--no-cache", action="store_true", help="do not use the persistent JAX compilation cache")
+    r.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
+                   help=f"progress bar on stderr: auto = on a terminal, for runs of ≥ {PROGRESS_MIN_STEPS} steps")
+
+    sub.add_parser("scenarios", help="list the built-in scenarios")
+
+    s = sub.add_parser("show", help="print a scenario with every default filled in")
+    s.add_argument("scenario", help="a built-in name or a .toml file")
+    s.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[])
+    return p
+
+
+# ----------------------------------------------------------------------------
+# the persistent compilation cache
+# ----------------------------------------------------------------------------
+
+def cache_dir() -> str:
+    """``$THRUSTTRACK_CACHE_DIR``, else ``$XDG_CACHE_HOME/thrusttrack/jax``, else ``~/.cache/thrusttrack/jax``."""
+    env = os.environ.get("THRUSTTRACK_CACHE_DIR")
+    if env:
+        return os.path.abspath(os.path.expanduser(env))
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    base = xdg if xdg and os.path.isabs(xdg) else os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "thrusttrack", "jax")
+
+
+def _configure_cache(enabled: bool, err) -> None:
+    """Turn JAX's persistent compilation cache on (before the first compile) or off."""
+    import jax
+
+    if not enabled:
+        jax.config.update("jax_enable_compilation_cache", False)
+        return
+    path = cache_dir()
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError as exc:
+        print(f"thrusttrack: warning: cannot create the compilation cache folder {path} ({exc.strerror}); "
+              "running without the cache", file=err)
+        return
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
+# ----------------------------------------------------------------------------
+# progress and summary
+# ----------------------------------------------------------------------------
+
+class _Bar:
+    """A plain-text progress bar, redrawn in place with a carriage return."""
+
+    def __init__(self, stream, enabled: bool, label: str, width: int = 28):
+        self.stream, self.enabled, self.label, self.width = stream, enabled, label, width
+        self.start = time.perf_counter()
+        self.drawn = False
+        if enabled:
+            self._draw(0.0, "compiling")
+
+    def _draw(self, frac: float, note: str = "") -> None:
+        n = int(round(frac * self.width))
+        elapsed = time.perf_counter() - self.start
+        self.stream.write(f"\r{self.label} [{'#' * n}{'.' * (self.width - n)}] {100 * frac:3.0f}% "
+                          f"{elapsed:6.1f} s {note:<10}")
+        self.stream.flush()
+        self.drawn = True
+
+    def __call__(self, frac: float) -> None:
+        if self.enabled:
+            self._draw(float(frac))
+
+    def close(self) -> None:
+        if self.drawn:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _fmt(x, unit: str = "", spec: str = ".3g") -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "n/a"
+    return f"{x:{spec}}{' ' + unit if unit else ''}"
+
+
+def _table(scn, summary: dict, dest: str, wall: float, n_steps: int) -> str:
+    s = summary
+    sat = s["saturation"]
+    if sat:
+        parts = []
+        if "torque" in sat:
+            parts.append("torque x/y/z " + " / ".join(f"{100 * f:.1f} %" for f in sat["torque"])
+                         + f" (any {100 * sat['torque_any']:.1f} %)")
+        if "thrust_min" in sat:
+            parts.append(f"thrust at min {100 * sat['thrust_min']:.1f} %, at max {100 * sat['thrust_max']:.1f} %")
+        sat_text = "; ".join(parts) + " of the records"
+    else:
+        sat_text = "no actuator limits"
+    rate = s["control_rate_hz"]
+    rows = [
+        ("scenario", f"{scn.name}  ({scn.source}{', --set ' + ' '.join(scn.overrides) if scn.overrides else ''})"),
+        ("status", s["status"] + ("" if s["ok"] else f": {s['message']}")),
+        ("horizon", f"{_fmt(s['t_final'], 's', 'g')}, dt = {_fmt(s['dt_s'], 's', 'g')}, {n_steps} steps, "
+                    + (f"control sampled at {rate:g} Hz" if rate else "continuous control")),
+        ("position error", f"final {_fmt(s['final_position_error_m'], 'm')}, RMS {_fmt(s['rms_position_error_m'], 'm')}, "
+                           f"max {_fmt(s['max_position_error_m'], 'm')}"),
+        ("settle time", f"{_fmt(s['settle_time_s'], 's', '.4g')} (error < {s['settle_tol_m'] * 100:g} cm from then on)"),
+        ("thrust u", f"min {_fmt(s['min_thrust_N'], 'N')}, peak {_fmt(s['peak_thrust_N'], 'N')}"),
+        ("peak torque", "x/y/z " + " / ".join(_fmt(1e3 * t, "", ".3g") for t in s["peak_torque_Nm"]) + " mN·m"),
+        ("saturation", sat_text),
+        ("Lyapunov V", f"{_fmt(s['V_initial'])} → {_fmt(s['V_final'])}, non-increasing: "
+                       + ("yes" if s["V_monotone"] else f"no (largest rise {_fmt(s['V_max_rise'])})")),
+        ("time", f"compile {s['compile_time_s']:.1f} s, simulate {s['run_time_s']:.1f} s, total {wall:.1f} s"),
+        ("outputs", f"{dest}{os.sep}  ({', '.join(OUTPUT_FILES)})"),
+    ]
+    w = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{w}}  {v}" for k, v in rows)
+
+
+def _clean_json(x):
+    if isinstance(x, dict):
+        return {k: _clean_json(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean_json(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+# ----------------------------------------------------------------------------
+# the output folder: all or nothing
+# ----------------------------------------------------------------------------
+
+def _check_destination(dest: str) -> None:
+    """Refuse a destination that is a file, or a non-empty folder that is not a previous output."""
+    from .scenarios import ScenarioError
+
+    if os.path.lexists(dest) and not os.path.isdir(dest):
+        raise ScenarioError("--out", "exists and is not a folder; give a new or an output folder", dest, source="--out")
+    if os.path.isdir(dest):
+        foreign = [f for f in os.listdir(dest) if f not in OUTPUT_FILES]
+        if foreign:
+            raise ScenarioError("--out", f"is a folder with other files ({', '.join(sorted(foreign)[:3])}"
+                                f"{', …' if len(foreign) > 3 else ''}); thrusttrack replaces only an empty folder "
+                                "or its own previous output", dest, source="--out")
+
+
+def _write_outputs(dest: str, scn, result, summary: dict, title: str) -> None:
+    """Write everything into a temporary folder next to ``dest``, then rename it into place."""
+    import matplotlib.pyplot as plt
+
+    dest = os.path.abspath(dest)
+    parent = os.path.dirname(dest)
+    made_parent = not os.path.isdir(parent)
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=f".{os.path.basename(dest)}.tmp-", dir=parent)
+    old = None
+    try:
+        figs = result.plot(tmp, title=title)
+        for fig in figs.values():
+            plt.close(fig)
+        result.to_npz(os.path.join(tmp, "timeseries.npz"))
+        result.to_csv(os.path.join(tmp, "timeseries.csv"))
+        with open(os.path.join(tmp, "summary.json"), "w", encoding="utf-8") as fh:
+            json.dump(_clean_json(summary), fh, indent=2, ensure_ascii=False)
+            fh.write("\n")
+        with open(os.path.join(tmp, "scenario.toml"), "w", encoding="utf-8") as fh:
+            fh.write(scn.to_toml())
+        if os.path.isdir(dest):
+            old = tempfile.mkdtemp(prefix=f".{os.path.basename(dest)}.old-", dir=parent)
+            os.rmdir(old)
+            os.rename(dest, old)
+        try:
+            os.rename(tmp, dest)
+        except OSError:
+            if old is not None:
+                os.rename(old, dest)
+                old = None
+            raise
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if made_parent:
+            try:
+                os.rmdir(parent)
+            except OSError:
+                pass
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+# ----------------------------------------------------------------------------
+# commands
+# ----------------------------------------------------------------------------
+
+def _n_steps(cfg: dict) -> int:
+    s = cfg["simulation"]
+    return int(round(s["t_final"] / s["dt"]))
+
+
+def _run(args, out, err) -> int:
+    from . import __version__
+    from .scenarios import load
+
+    tic = time.perf_counter()
+    _configure_cache(not args.no_cache, err)
+    scn = load(args.scenario, args.overrides)
+    dest = args.out if args.out else os.path.join("thrusttrack-out", scn.name)
+    _check_destination(dest)
+    n_steps = _n_steps(scn.config)
+    show = (not args.quiet and args.progress != "never"
+            and (args.progress == "always" or (n_steps >= PROGRESS_MIN_STEPS and err.isatty())))
+    bar = _Bar(err, show, f"{scn.name}:")
+    try:
+        result = scn.simulate(progress=bar)
+    finally:
+        bar.close()
+    summary = {"scenario": scn.name, "source": scn.source, "overrides": list(scn.overrides),
+               "thrusttrack_version": __version__, **result.summary()}
+    title = scn.name if result.ok else f"{scn.name}: {result.status.name}"
+    try:
+        _write_outputs(dest, scn, result, summary, title)
+    except OSError as exc:
+        print(f"thrusttrack: error: cannot write the outputs to {dest}: {exc}", file=err)
+        return EXIT_OUTPUT
+    wall = time.perf_counter() - tic
+    if not args.quiet:
+        print(_table(scn, summary, dest, wall, n_steps), file=out)
+    if not result.ok:
+        where = "" if summary["t_fail"] is None else f" at t = {summary['t_fail']:g} s"
+        print(f"thrusttrack: run failed: {result.status.name}{where}: {result.status.message} "
+              f"(min u = {summary['min_thrust_N']:.4g} N); outputs written to {dest}", file=err)
+        return EXIT_FAILED_RUN
+    return EXIT_OK
+
+
+def _scenarios(args, out, err) -> int:
+    from .scenarios import builtin_names, load
+
+    names = builtin_names()
+    w = max(len(n) for n in names)
+    for n in names:
+        print(f"{n:<{w}}  {load(n).description}", file=out)
+    return EXIT_OK
+
+
+def _show(args, out, err) -> int:
+    from .scenarios import load
+
+    out.write(load(args.scenario, args.overrides).to_toml())
+    return EXIT_OK
+
+
+def main(argv=None) -> int:
+    """Entry point of ``thrusttrack``; returns the exit code."""
+    out, err = sys.stdout, sys.stderr
+    from .errors import ParameterError
+
+    def one_line_warning(message, category, filename, lineno, file=None, line=None):
+        print(f"thrusttrack: warning: {message}", file=err)
+
+    with warnings.catch_warnings():
+        warnings.showwarning = one_line_warning
+        try:
+            args = _parser().parse_args(argv)
+            if args.command is None:
+                raise _UsageError("choose a command: run, scenarios or show (see `thrusttrack --help`)")
+            return {"run": _run, "scenarios": _scenarios, "show": _show}[args.command](args, out, err)
+        except _UsageError as exc:
+            print(f"thrusttrack: error: {exc}", file=err)
+            return EXIT_BAD_INPUT
+        except ParameterError as exc:  # ScenarioError included: names the file and the key
+            print(f"thrusttrack: error: {exc}", file=err)
+            return EXIT_BAD_INPUT
+        except KeyboardInterrupt:
+            print("thrusttrack: interrupted; nothing written", file=err)
+            return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
