@@ -41,13 +41,13 @@ def random_states(rng: np.random.Generator, n: int, u_scale: float, *, positive_
     return out
 
 
-def dV_dt(ctrl, plant: Plant, t, state, ext, law_fn=None):
-    """See :func:`dV_dt_params`; jitted."""
+def dV_dt(ctrl, plant: Plant, t, state, ext, law_fn=None, which="V"):
+    """See :func:`dV_dt_params`; jitted. ``which``: the diagnostic differentiated ("V" or "V_heading")."""
     return _dV_jit(ctrl.params, ctrl.trajectory, plant, jnp.asarray(t, dtype=float), state,
-                   (jnp.asarray(ext[0], dtype=float), jnp.asarray(ext[1], dtype=float)), law_fn or ctrl.law)
+                   (jnp.asarray(ext[0], dtype=float), jnp.asarray(ext[1], dtype=float)), law_fn or ctrl.law, which)
 
 
-def dV_dt_params(params, traj, plant: Plant, t, state, ext, law_fn):
+def dV_dt_params(params, traj, plant: Plant, t, state, ext, law_fn, which="V"):
     """(dV/dt exact, Command, Diagnostics) at (t, state, ext) along the closed loop with ``plant``.
 
     V is taken from the law's diagnostics as a function of (t, state, ext); the
@@ -60,7 +60,7 @@ def dV_dt_params(params, traj, plant: Plant, t, state, ext, law_fn):
     def V_of(t_, p, v, R, w, u, ud):
         ref = traj.reference(t_)
         _, diag = law_fn(params, t_, tt.State(p, v, R, w), Ext(u, ud), ref, dist)
-        return diag.V
+        return getattr(diag, which)
 
     ref = traj.reference(t)
     cmd, diag = law_fn(params, t, state, ext, ref, dist)
@@ -70,4 +70,4 @@ def dV_dt_params(params, traj, plant: Plant, t, state, ext, law_fn):
     return dV, cmd, diag
 
 
-_dV_jit = jax.jit(dV_dt_params, static_argnames=("law_fn",))
+_dV_jit = jax.jit(dV_dt_params, static_argnames=("law_fn", "which"))

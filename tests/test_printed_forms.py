@@ -33,7 +33,7 @@ def printed_level2(eta, eps, M2, z2):
     return -eta * n2, n2
 
 
-def printed_torque(eta, eps, y):
+def printed_torque(eta, eps, y, u_sign=1.0):
     return +eta * bs.n_eps(y, eps)  # printed sign of ν
 
 

@@ -12,7 +12,7 @@ from thrusttrack.plant import Plant
 from _physics import dV_dt, nanosat, quadrotor, random_states
 
 RHO, RHO_W = 0.4, 2e-3          # the disturbance bounds, N and N·m
-EPS = (0.05, 0.05, 0.5, 0.5)    # ε0 (N), ε1 (N), ε2 (N/s), ε3 (rad/s²·… units of J⁻¹êRᵀz2)
+EPS = (0.05, 0.05, 0.5, 0.5)    # in the units of BᵀPz0, M1ᵀz1, M2ᵀz2 and J⁻¹êRᵀz2 (docs/derivation.md §7)
 C_BOUND = 0.3003                # max_s (s − s²/√(s²+1)) = 0.300283 (docs/derivation.md)
 
 

@@ -1,8 +1,8 @@
 """Tracking laws. ``law`` is the one pure function; ``Backstepping`` wraps it."""
 
 from .backstepping import Command, Diagnostics, Ext, law, n_eps
-from .controller import Backstepping, Evaluation
+from .controller import Backstepping, Evaluation, Guarantee
 from .params import Heading, LawParams, Redesign
 
-__all__ = ["law", "Ext", "Command", "Diagnostics", "n_eps", "Backstepping", "Evaluation",
+__all__ = ["law", "Ext", "Command", "Diagnostics", "n_eps", "Backstepping", "Evaluation", "Guarantee",
            "Heading", "LawParams", "Redesign"]

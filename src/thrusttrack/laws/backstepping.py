@@ -7,7 +7,7 @@ One pure function, :func:`law`, is the law; everything else calls it:
 Two paths compute the same mathematics:
 
 * **closed form** (every known force constant, no redesign): the derivatives of
-  g_d and a_d written out (docs/derivation.md, §3);
+  g_d and a_d written out (docs/derivation.md, §3 and §4.3);
 * **general** (state-dependent f(x) and/or the redesign of §IV): g_d(s, x) and
   a_d(s, x, R, u) are written once, and their time derivatives along the known
   dynamics ẋ = Ax + B(f(x) + g), Ṙ = Rŵ, u̇ are taken with ``jax.jvp``; the
@@ -87,9 +87,14 @@ def redesign_level2(eta, eps, M2, z2):
     return -eta * (M2 @ n2), n2
 
 
-def redesign_torque(eta, eps, y):
-    """ν = −η3 n_ε3(y), y = J⁻¹êRᵀz2 (errata 16)."""
-    return -eta * n_eps(y, eps)
+def redesign_torque(eta, eps, y, u_sign=1.0):
+    """ν = −η3 n_ε3(y), y = J⁻¹êRᵀz2 (errata 16), times sgn(u).
+
+    The residual it controls is r3 = u yᵀ(ν + δ_ω): for u > 0 this is the published
+    (corrected) term; for u < 0 the sign flip keeps r3 ≤ 0.3003 |u| η3 ε3 instead of
+    making the term push V2 up (the law is singular at u = 0 anyway).
+    """
+    return -eta * u_sign * n_eps(y, eps)
 
 
 def _bt(params, y6):
@@ -124,17 +129,28 @@ def _g_desired(params, ref, s, x):
     return gd
 
 
+def _b_columns(params, x):
+    """The three columns of B = [0; I/m], as x-tangents (3, 6)."""
+    return jnp.concatenate([jnp.zeros((3, 3), dtype=x.dtype), jnp.eye(3, dtype=x.dtype) / params.mass], axis=1)
+
+
 def _a_desired(params, ref, s, x, R, u):
-    """a_d(s, x, R, u) = ġ_d − BᵀPz0 − k1 z1 − η1 M1 n_ε1(M1ᵀz1)  (corrected)."""
+    """a_d(s, x, R, u) = ġ_d − BᵀPz0 − k1 z1 − η1 M1 n_ε1(M1ᵀz1)  (corrected).
+
+    ġ_d (along the known dynamics) and the three columns of M1 = (∂ₓg_d)B are four
+    forward-mode tangents of one linearisation of g_d.
+    """
     e = params.e
     g = R @ e * u
     xdot = _xdot_known(params, x, g)
-    gd_fn = lambda s_, x_: _g_desired(params, ref, s_, x_)
-    gd, gd_dot = jax.jvp(gd_fn, (s, x), (jnp.ones_like(s), xdot))
+    gd, gd_lin = jax.linearize(lambda s_, x_: _g_desired(params, ref, s_, x_), s, x)
+    ds = jnp.array([1.0, 0.0, 0.0, 0.0], dtype=x.dtype)
+    dx = jnp.concatenate([xdot[None], _b_columns(params, x)], axis=0)
+    tang = jax.vmap(gd_lin)(ds, dx)          # (4, 3): ġ_d, then M1's columns
+    gd_dot, M1 = tang[0], tang[1:].T
     z0 = x - _x_ref(ref, s)
     z1 = g - gd
     a = gd_dot - _bt(params, params.P @ z0) - params.k1 * z1
-    M1 = jax.jacfwd(gd_fn, argnums=1)(s, x)[:, 3:] / params.mass
     if params.redesign is not None:
         rd = params.redesign
         a = a + redesign_level1(rd.eta_at(1, x[:3], x[3:]), rd.eps[1], M1, z1)[0]
@@ -147,11 +163,16 @@ def _levels_general(params, ref, x, R, w, u, u_dot):
     g = R @ e * u
     gdot = R @ (jnp.cross(w, e) * u + e * u_dot)
     xdot = _xdot_known(params, x, g)
-    ad_fn = lambda s_, x_, R_, u_: _a_desired(params, ref, s_, x_, R_, u_)
-    (a, a_dot, (gd, z0, z1, M1)) = _jvp_aux(
-        ad_fn, (s, x, R, u), (jnp.ones_like(s), xdot, R @ so3.hat(w), u_dot)
-    )
-    M2 = jax.jacfwd(lambda x_: ad_fn(s, x_, R, u)[0])(x)[:, 3:] / params.mass
+    # ȧ_d along the known dynamics and M2 = (∂ₓa_d)B: four tangents of one linearisation
+    a, a_lin, (gd, z0, z1, M1) = jax.linearize(
+        lambda s_, x_, R_, u_: _a_desired(params, ref, s_, x_, R_, u_), s, x, R, u, has_aux=True)
+    z3 = jnp.zeros((3, 3, 3), dtype=x.dtype)
+    ds = jnp.array([1.0, 0.0, 0.0, 0.0], dtype=x.dtype)
+    dx = jnp.concatenate([xdot[None], _b_columns(params, x)], axis=0)
+    dR = jnp.concatenate([(R @ so3.hat(w))[None], z3], axis=0)
+    du = jnp.stack([u_dot, 0.0 * u_dot, 0.0 * u_dot, 0.0 * u_dot])
+    tang = jax.vmap(a_lin)(ds, dx, dR, du)
+    a_dot, M2 = tang[0], tang[1:].T
     z2 = gdot - a
     b = a_dot - z1 - params.k2 * z2
     n0 = n1 = n2 = jnp.zeros(3, dtype=x.dtype)
@@ -165,11 +186,6 @@ def _levels_general(params, ref, x, R, w, u, u_dot):
         term2, n2 = redesign_level2(eta[2], rd.eps[2], M2, z2)
         b = b + term2
     return dict(gd=gd, z0=z0, z1=z1, z2=z2, b=b, M1=M1, M2=M2, n=(n0, n1, n2), eta=eta)
-
-
-def _jvp_aux(fn, primals, tangents):
-    (a, aux), (a_dot, _) = jax.jvp(fn, primals, tangents)
-    return a, a_dot, aux
 
 
 # ----------------------------------------------------------------------------
@@ -251,7 +267,7 @@ def law(params, t, state, ext, ref, disturbance=None):
     y = Jinv @ jnp.cross(e, R.T @ z2)
     if params.redesign is not None:
         rd = params.redesign
-        nu = redesign_torque(rd.eta_at(3, state.p, state.v, R, w), rd.eps[3], y)
+        nu = redesign_torque(rd.eta_at(3, state.p, state.v, R, w), rd.eps[3], y, jnp.where(u >= 0, 1.0, -1.0))
     else:
         nu = jnp.zeros(3, dtype=w.dtype)
     Jnu = Jinv @ nu

@@ -16,7 +16,35 @@ from ..gains import gain_matrix, lyapunov_P
 from .backstepping import Ext, _g_desired, law
 from .params import Heading, LawParams, Redesign
 
-__all__ = ["Backstepping", "Evaluation", "default_heading_axis"]
+__all__ = ["Backstepping", "Evaluation", "Guarantee", "default_heading_axis"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Guarantee:
+    """What the robust law guarantees when η_i ≥ ρ (and η3 ≥ ρ_ω), for u ∈ (0, u_max].
+
+    V̇2 ≤ −α V2 + Δ, so V2(t) ≤ V2(0) e^(−αt) + (Δ/α)(1 − e^(−αt)): uniformly
+    ultimately bounded, with ultimate level Δ/α and ‖z0‖ ≤ √(2Δ/(α λ_min(P))).
+
+    alpha : 1/s, min(λ_min(Q)/λ_max(P), 2k1, 2k2) (so that W ≥ αV2)
+    Delta : 0.3003 (η0ε0 + η1ε1 + η2ε2 + u_max η3ε3), with the η's at their constant values
+    """
+
+    alpha: float
+    Delta: float
+    V_ultimate: float
+    z0_ultimate: float
+
+    def V_bound(self, t, V0):
+        t = np.asarray(t)
+        return V0 * np.exp(-self.alpha * t) + self.V_ultimate * (1.0 - np.exp(-self.alpha * t))
+
+    def __str__(self) -> str:
+        return (f"alpha = {self.alpha:.4g} 1/s, Delta = {self.Delta:.4g}, ultimate V2 ≤ Delta/alpha = {self.V_ultimate:.4g}, "
+                f"‖z0‖ ≤ {self.z0_ultimate:.4g}")
+
+
+C_NEPS = 0.300283  # max over s ≥ 0 of s − s²/√(s² + 1) (docs/derivation.md)
 
 
 def default_heading_axis(e) -> np.ndarray:
@@ -159,6 +187,26 @@ class Backstepping:
         cmd, diag = _evaluate(self.params, self.trajectory, jnp.asarray(t), state, Ext(jnp.asarray(u), jnp.asarray(u_dot)), dist)
         d = {k: np.asarray(v) for k, v in diag._asdict().items()}
         return Evaluation(torque=np.asarray(cmd.torque), thrust_ddot=np.asarray(cmd.thrust_ddot), **d)
+
+    def guarantee(self, u_max: float | None = None) -> Guarantee:
+        """α, Δ and the ultimate bound of the robust law (constant η's; u_max in N for η3)."""
+        P, Q = np.asarray(self.params.P), np.asarray(self.params.Q)
+        k1, k2 = float(self.params.k1), float(self.params.k2)
+        alpha = min(np.linalg.eigvalsh(Q)[0] / np.linalg.eigvalsh(P)[-1], 2 * k1, 2 * k2)
+        rd = self.params.redesign
+        if rd is None:
+            Delta = 0.0
+        else:
+            if any(f is not None for f in rd.eta_fns):
+                raise ParameterError("redesign.eta", "guarantee() needs constant η's; evaluate your η(x) bounds and pass constants")
+            eta, eps = np.asarray(rd.eta), np.asarray(rd.eps)
+            if eta[3] > 0 and u_max is None:
+                raise ParameterError("u_max", "is needed when η3 > 0 (the torque-level residual scales with u)")
+            um = 0.0 if u_max is None else finite_scalar("u_max", u_max, positive=True)
+            Delta = C_NEPS * (eta[0] * eps[0] + eta[1] * eps[1] + eta[2] * eps[2] + um * eta[3] * eps[3])
+        Vu = Delta / alpha
+        return Guarantee(alpha=float(alpha), Delta=float(Delta), V_ultimate=float(Vu),
+                         z0_ultimate=float(np.sqrt(2 * Vu / np.linalg.eigvalsh(P)[0])))
 
     def known_force(self, p, v):
         return total_force(self.forces, jnp.asarray(p), jnp.asarray(v), self.params.mass)
