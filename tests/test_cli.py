@@ -134,7 +134,8 @@ def test_nanosat_bounded_respects_limits_and_converges(builtin_runs):
 # inverted start (errata item 18)
 # ----------------------------------------------------------------------------
 
-INVERTED = ["--set", "initial.rpy_deg=[180, 0, 0]", "--set", "simulation.t_final=6"]
+# the built-in horizon, so that these runs reuse the quadrotor's compiled program
+INVERTED = ["--set", "initial.rpy_deg=[180, 0, 0]"]
 
 
 def test_inverted_start_without_limits_is_a_reported_failure(tmp_path, capsys):
@@ -279,13 +280,13 @@ def test_out_that_is_a_file_or_a_foreign_folder_is_refused(tmp_path, capsys):
 
 def test_rerun_replaces_previous_output(tmp_path, capsys):
     out = tmp_path / "out"
-    short = ["--set", "simulation.t_final=0.2", "--no-cache", "--quiet"]
-    assert run_cli(["run", "quadrotor", "--out", str(out), *short], capsys)[0] == 0
+    opts = ["--no-cache", "--quiet"]
+    assert run_cli(["run", "quadrotor", "--out", str(out), *opts, "--set", "controller.kd=3"], capsys)[0] == 0
     first = json.loads((out / "summary.json").read_text())
-    assert run_cli(["run", "quadrotor", "--out", str(out), *short, "--set", "controller.kp=5"], capsys)[0] == 0
+    assert run_cli(["run", "quadrotor", "--out", str(out), *opts, "--set", "controller.kp=5"], capsys)[0] == 0
     second = json.loads((out / "summary.json").read_text())
-    assert first["overrides"] == ["simulation.t_final=0.2"]
-    assert second["overrides"] == ["simulation.t_final=0.2", "controller.kp=5"]
+    assert first["overrides"] == ["controller.kd=3"]
+    assert second["overrides"] == ["controller.kp=5"]
     assert second["final_position_error_m"] != first["final_position_error_m"]
     assert sorted(os.listdir(tmp_path)) == ["out"]  # no temporary or old folders left
     assert "kp = 5.0" in (out / "scenario.toml").read_text()

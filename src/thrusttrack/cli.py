@@ -86,7 +86,10 @@ def _configure_cache(enabled: bool, err) -> None:
     import jax
 
     if not enabled:
-        jax.config.update("jax_enable_compilation_cache", False)
+        # JAX has no persistent cache unless a folder is configured; if one is (e.g. by
+        # $JAX_COMPILATION_CACHE_DIR), switch the cache off. Otherwise leave JAX as it is.
+        if jax.config.jax_compilation_cache_dir:
+            jax.config.update("jax_enable_compilation_cache", False)
         return
     path = cache_dir()
     try:

@@ -316,12 +316,12 @@ def _build(cfg: dict) -> Setup:
                                   Q=ctl.get("Q"), redesign=_redesign(ctl, dist), heading=heading,
                                   rate_damping=ctl["rate_damping"], heading_axis=ctl.get("heading_axis"))
 
-    limits = None
-    if "limits" in cfg and cfg["limits"]:
-        lim = cfg["limits"]
-        with _section("limits"):
-            limits = Limits(torque_max=lim.get("torque_max"), thrust_min=lim.get("thrust_min"),
-                            thrust_max=lim.get("thrust_max"))
+    # Always a Limits object (no [limits]: unbounded, ±inf), so that bounded and unbounded
+    # runs of one vehicle have one pytree structure and share one compiled program.
+    lim = cfg.get("limits", {})
+    with _section("limits"):
+        limits = Limits(torque_max=lim.get("torque_max"), thrust_min=lim.get("thrust_min"),
+                        thrust_max=lim.get("thrust_max"))
     with _section("plant"):
         plant = Plant(body=pbody, forces=tuple(pforces), disturbance=dist, limits=limits)
 
