@@ -161,7 +161,9 @@ def _table(scn, summary: dict, dest: str, wall: float, n_steps: int) -> str:
                     + (f"control sampled at {rate:g} Hz" if rate else "continuous control")),
         ("position error", f"final {_fmt(s['final_position_error_m'], 'm')}, RMS {_fmt(s['rms_position_error_m'], 'm')}, "
                            f"max {_fmt(s['max_position_error_m'], 'm')}"),
-        ("settle time", f"{_fmt(s['settle_time_s'], 's', '.4g')} (error < {s['settle_tol_m'] * 100:g} cm from then on)"),
+        ("settle time", f"{_fmt(s['settle_time_s'], 's', '.4g')} (error < {s['settle_tol_m'] * 100:g} cm from then on)"
+         if s["settle_time_s"] is not None and not math.isnan(s["settle_time_s"])
+         else f"never (the error is ≥ {s['settle_tol_m'] * 100:g} cm at the end)"),
         ("thrust u", f"min {_fmt(s['min_thrust_N'], 'N')}, peak {_fmt(s['peak_thrust_N'], 'N')}"),
         ("peak torque", "x/y/z " + " / ".join(_fmt(1e3 * t, "", ".3g") for t in s["peak_torque_Nm"]) + " mN·m"),
         ("saturation", sat_text),
