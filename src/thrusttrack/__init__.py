@@ -26,3 +26,4 @@ __all__ = [
     "Gravity", "ConstantForce", "LinearDrag", "QuadraticDrag", "ForceFunction", "TorqueFunction",
     "Backstepping", "Ext", "Heading", "Redesign", "law", "Limits", "Plant", "SimResult", "simulate",
 ]
+from . import scenarios  # noqa: E402,F401  (tt.scenarios.load("quadrotor"))
