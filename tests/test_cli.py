@@ -165,6 +165,24 @@ def test_inverted_start_with_thrust_limits_keeps_u_positive(tmp_path, capsys):
     assert summary["final_position_error_m"] < 1e-3
 
 
+def test_diverging_run_is_a_reported_failure_with_outputs(tmp_path, capsys):
+    # far too stiff for the step: the state blows up within a few steps. (20 000 steps of
+    # 10 ms in records of 10: the built-in quadrotor's compiled program, reused.)
+    out = tmp_path / "nf"
+    stiff = ["--set", "controller.kp=4000", "--set", "controller.kd=100", "--set", "controller.k1=300",
+             "--set", "controller.k2=300", "--set", "simulation.dt=0.01", "--set", "simulation.t_final=200"]
+    rc, stdout, stderr = run_cli(["run", "quadrotor", "--out", str(out), "--no-cache", *stiff], capsys)
+    assert rc == 1
+    assert "NONFINITE" in stderr and "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "NONFINITE" and summary["ok"] is False
+    assert summary["t_fail"] is not None and summary["t_fail"] < 1.0
+    npz = np.load(out / "timeseries.npz")
+    assert npz["t"][-1] <= summary["t_fail"] + 0.01
+    assert sorted(os.listdir(out)) == sorted(cli.OUTPUT_FILES)
+    assert png_size(out / "histories.png")[0] > 10_000
+
+
 # ----------------------------------------------------------------------------
 # bad input: exit code 2, one line naming the file and the key, nothing written
 # ----------------------------------------------------------------------------

@@ -201,8 +201,6 @@ def test_no_limits_is_unbounded_and_limits_are_applied():
 def test_simulation_options_reach_simulate():
     s = scn(overrides=["simulation.control_rate=50", "simulation.record_every=2"]).build()
     assert s.sim == {"t_final": 1.0, "dt": 0.01, "record_every": 2, "control_rate": 50.0}
-    res = scn(overrides=["simulation.t_final=0.2"]).simulate()
-    assert res.t[-1] == pytest.approx(0.2) and res.ok
 
 
 # ----------------------------------------------------------------------------

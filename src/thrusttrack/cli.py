@@ -157,8 +157,9 @@ def _table(scn, summary: dict, dest: str, wall: float, n_steps: int) -> str:
     rows = [
         ("scenario", f"{scn.name}  ({scn.source}{', --set ' + ' '.join(scn.overrides) if scn.overrides else ''})"),
         ("status", s["status"] + ("" if s["ok"] else f": {s['message']}")),
-        ("horizon", f"{_fmt(s['t_final'], 's', 'g')}, dt = {_fmt(s['dt_s'], 's', 'g')}, {n_steps} steps, "
-                    + (f"control sampled at {rate:g} Hz" if rate else "continuous control")),
+        ("horizon", f"{_fmt(scn.config['simulation']['t_final'], 's', 'g')}, dt = {_fmt(s['dt_s'], 's', 'g')}, "
+                    f"{n_steps} steps, " + (f"control sampled at {rate:g} Hz" if rate else "continuous control")
+                    + ("" if s["t_fail"] is None else f"; stopped at t = {s['t_fail']:g} s")),
         ("position error", f"final {_fmt(s['final_position_error_m'], 'm')}, RMS {_fmt(s['rms_position_error_m'], 'm')}, "
                            f"max {_fmt(s['max_position_error_m'], 'm')}"),
         ("settle time", f"{_fmt(s['settle_time_s'], 's', '.4g')} (error < {s['settle_tol_m'] * 100:g} cm from then on)"
@@ -294,12 +295,14 @@ def _run(args, out, err) -> int:
 
 
 def _scenarios(args, out, err) -> int:
-    from .scenarios import builtin_names, load
+    import tomllib
+
+    from .scenarios import builtin_names, builtin_text
 
     names = builtin_names()
     w = max(len(n) for n in names)
-    for n in names:
-        print(f"{n:<{w}}  {load(n).description}", file=out)
+    for n in names:  # the description only: no need to build (and compile) anything
+        print(f"{n:<{w}}  {tomllib.loads(builtin_text(n)).get('description', '')}", file=out)
     return EXIT_OK
 
 
