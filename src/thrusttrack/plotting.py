@@ -18,8 +18,8 @@ __all__ = ["figures", "path3d", "histories"]
 def path3d(res, title=None):
     fig = plt.figure(figsize=(6.4, 5.6))
     ax = fig.add_subplot(projection="3d")
-    ax.plot(*res.p_d.T, "--", color="0.35", lw=1.3, label="reference $p_d$")
-    ax.plot(*res.p.T, color="C0", lw=1.6, label="vehicle $p$")
+    ax.plot(*res.p.T, color="C0", lw=2.2, label="vehicle $p$", zorder=2)
+    ax.plot(*res.p_d.T, "--", color="k", lw=1.0, label="reference $p_d$", zorder=3)
     ax.scatter(*res.p[0], color="C3", s=25, label="start")
     # a few body thrust-axis arrows along the path
     idx = np.linspace(0, len(res.t) - 1, 12).astype(int)
@@ -55,26 +55,31 @@ def histories(res, title=None):
     ax = axs[1]
     ax.plot(t, res.thrust, color="k", label="thrust $u$")
     if res.thrust_range is not None:
+        labelled = False
         for b in res.thrust_range:
             if np.isfinite(b):
-                ax.axhline(b, color="0.5", ls=":", lw=0.9)
+                ax.axhline(b, color="0.5", ls=":", lw=0.9, label=None if labelled else "limit")
+                labelled = True
     ax.set_ylabel("thrust u [N]")
     ax.legend(fontsize=8)
     ax = axs[2]
     for i, n in enumerate("xyz"):
         ax.plot(t, res.torque[:, i] * 1e3, color=f"C{i}", label=f"$\\tau_{n}$")
     if res.torque_max is not None:
+        labelled = False
         for tm in np.unique(res.torque_max):
             if np.isfinite(tm):
-                ax.axhline(tm * 1e3, color="0.5", ls=":", lw=0.9)
+                ax.axhline(tm * 1e3, color="0.5", ls=":", lw=0.9, label=None if labelled else "limit")
                 ax.axhline(-tm * 1e3, color="0.5", ls=":", lw=0.9)
+                labelled = True
     ax.set_ylabel("torque τ [mN·m]")
     ax.legend(ncol=3, fontsize=8)
     ax = axs[3]
     V = np.asarray(res.V)
     pos = V > 0
     if np.any(pos):
-        ax.semilogy(t[pos], V[pos], color="C4")
+        ax.semilogy(t[pos], V[pos], color="C4", label="$V_2$")
+        ax.legend(fontsize=8)
     ax.set_ylabel("Lyapunov V")
     ax.set_xlabel("time t [s]")
     for a in axs:

@@ -133,7 +133,6 @@ class SimResult:
         sel = slice(None) if t_rms_from is None else self.t >= t_rms_from
         V0 = float(self.V[0]) if self.V.size else 0.0
         viol = monotone_violation(self.V, rtol=1e-9, atol=1e-12 * V0)
-        dtt = np.diff(self.t)
         tv = np.sum(np.abs(np.diff(self.torque, axis=0)), axis=0) / max(self.t[-1] - self.t[0], 1e-300) if self.t.size > 1 else np.zeros(3)
         return {
             "status": self.status.name,
@@ -146,7 +145,7 @@ class SimResult:
             "max_position_error_m": float(np.max(err)),
             "settle_time_s": self.settle_time(settle_tol),
             "settle_tol_m": settle_tol,
-            "peak_thrust_N": float(np.max(np.abs(self.thrust))),
+            "peak_thrust_N": float(np.max(self.thrust)),
             "min_thrust_N": float(np.min(self.u)),
             "peak_torque_Nm": [float(x) for x in np.max(np.abs(self.torque), axis=0)],
             "torque_total_variation_per_s": [float(x) for x in tv],
@@ -158,7 +157,7 @@ class SimResult:
             "final_heading_error_rad": float(abs(self.heading_error[-1])),
             "compile_time_s": self.compile_time,
             "run_time_s": self.run_time,
-            "dt_s": self.dt if dtt.size == 0 else self.dt,
+            "dt_s": self.dt,
             "control_rate_hz": self.control_rate,
         }
 
