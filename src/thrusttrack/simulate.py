@@ -54,13 +54,13 @@ def _project_ext(limits, ext: Ext) -> Ext:
     at_max = ext.u >= limits.thrust_max
     at_min = ext.u <= limits.thrust_min
     ud = jnp.where(at_max, jnp.minimum(ext.u_dot, 0.0), jnp.where(at_min, jnp.maximum(ext.u_dot, 0.0), ext.u_dot))
-    return Ext(u, ud)
+    return ext._replace(u=u, u_dot=ud)
 
 
-def _rhs(plant, state, ext, t, torque, u_ddot):
-    thrust, tau = apply_limits(plant.limits, ext.u, torque)
+def _rhs(plant, state, ext, t, cmd):
+    thrust, tau = apply_limits(plant.limits, ext.u, cmd.torque)
     ds = plant_derivative(plant, t, state, thrust, tau)
-    return ds, Ext(ext.u_dot, u_ddot)
+    return ds, Ext(ext.u_dot, cmd.thrust_ddot, cmd.ext_rate.obs)
 
 
 def _axpy(a, dx, x):
@@ -95,7 +95,8 @@ def _record(law_fn, params, traj, plant, t, X):
     return dict(t=t, p=state.p, v=state.v, R=state.R, w=state.w, u=ext.u, u_dot=ext.u_dot,
                 thrust=thrust, torque=tau, torque_cmd=cmd.torque, thrust_ddot=cmd.thrust_ddot,
                 V=diag.V, W=diag.W, heading_error=diag.heading_error, V_heading=diag.V_heading,
-                p_d=ref.p[0], v_d=ref.p[1], delta=delta, delta_w=delta_w), cmd
+                p_d=ref.p[0], v_d=ref.p[1], delta=delta, delta_w=delta_w,
+                **({} if ext.obs is None else {"obs": ext.obs})), cmd
 
 
 def run(law_fn, params, traj, plant, state0: State, ext0: Ext, t0, dt, spec: RunSpec):
@@ -113,12 +114,12 @@ def run(law_fn, params, traj, plant, state0: State, ext0: Ext, t0, dt, spec: Run
         state, ext = X
         ref = traj.reference(t)
         cmd, _ = law_fn(params, t, state, ext, ref)
-        return _rhs(plant, state, ext, t, cmd.torque, cmd.thrust_ddot), None
+        return _rhs(plant, state, ext, t, cmd), None
 
     def held(cmd):
         def f(t, X):
             state, ext = X
-            return _rhs(plant, state, ext, t, cmd.torque, cmd.thrust_ddot), None
+            return _rhs(plant, state, ext, t, cmd), None
         return f
 
     def step_continuous(carry, k):
@@ -277,7 +278,8 @@ def simulate(controller, state0, *, t_final, dt, t0=0.0, ext0=None, plant: Plant
             alive, t_fail = False, float(tf)
             parts[-1] = recs
             break
-        X = (State(recs["p"][-1], recs["v"][-1], recs["R"][-1], recs["w"][-1]), Ext(recs["u"][-1], recs["u_dot"][-1]))
+        obs = jax.tree.map(lambda a: a[-1], recs["obs"]) if "obs" in recs else None
+        X = (State(recs["p"][-1], recs["v"][-1], recs["R"][-1], recs["w"][-1]), Ext(recs["u"][-1], recs["u_dot"][-1], obs))
     recs = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a], axis=0), *parts)
     return SimResult.from_records(recs, alive=alive, t_fail=t_fail, plant=plant,
                                   compile_time=compile_time, run_time=run_time,

@@ -35,10 +35,12 @@ __all__ = ["Ext", "Command", "Diagnostics", "law", "lyapunov", "n_eps"]
 
 
 class Ext(NamedTuple):
-    """The controller's own states: thrust u (N) and its rate u̇ (N/s)."""
+    """The controller's own states: thrust u (N), its rate u̇ (N/s), and optionally the
+    state of a disturbance observer (any pytree; None when there is no observer)."""
 
     u: jax.Array
     u_dot: jax.Array
+    obs: object = None
 
 
 class Command(NamedTuple):
@@ -302,7 +304,7 @@ def law(params, t, state, ext, ref, disturbance=None):
         -(M2.T @ z2) @ (delta + eta[2] * n2),
         u * (y @ (nu + delta_w)),
     ])
-    cmd = Command(torque=torque, thrust_ddot=u_ddot, ext_rate=Ext(u_dot, u_ddot))
+    cmd = Command(torque=torque, thrust_ddot=u_ddot, ext_rate=Ext(u_dot, u_ddot, None))
     diag = Diagnostics(V=V, W=W, z0=z0, z1=z1, z2=z2, residuals=residuals,
                        heading_error=phi, V_heading=V_psi, heading_singular=singular, g_d=lv["gd"])
     return cmd, diag
