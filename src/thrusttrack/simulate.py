@@ -24,6 +24,7 @@ import numpy as np
 from . import so3
 from ._validate import finite_scalar
 from .body import State, validate_state
+from .checks import check_reference, check_step
 from .errors import ParameterError, Status
 from .laws.backstepping import Ext
 from .plant import Plant, apply_limits, disturbance_at, plant_derivative
@@ -244,6 +245,8 @@ def simulate(controller, state0, *, t_final, dt, t0=0.0, ext0=None, plant: Plant
     """
     spec, dt = _spec(t0, t_final, dt, control_rate, record_every)
     state0 = validate_state(state0, "state0")
+    check_reference(controller.trajectory, float(t0), float(t_final))
+    check_step(controller.params, dt, control_rate)
     if plant is None:
         plant = default_plant(controller, disturbance, limits)
     elif disturbance is not None or limits is not None:

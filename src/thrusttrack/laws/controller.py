@@ -170,9 +170,9 @@ class Backstepping:
         t = finite_scalar("t", t)
         state = validate_state(state)
         try:
-            u, u_dot = ext
+            u, u_dot = (ext.u, ext.u_dot) if isinstance(ext, Ext) else ext
         except (TypeError, ValueError):
-            raise ParameterError("ext", "must be the pair (u, u_dot)", ext) from None
+            raise ParameterError("ext", "must be the pair (u, u_dot) or an Ext", ext) from None
         u = finite_scalar("ext.u", u)
         u_dot = finite_scalar("ext.u_dot", u_dot)
         if disturbance is None:
