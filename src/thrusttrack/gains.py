@@ -6,6 +6,8 @@ P solves P(A − BK) + (A − BK)ᵀP = −Q with A = [[0, I], [0, 0]], B = [[0]
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import scipy.linalg
 
@@ -48,12 +50,21 @@ def lyapunov_P(K: np.ndarray, mass: float, Q=None) -> tuple[np.ndarray, np.ndarr
         evq = np.linalg.eigvalsh(Q)
         if not evq[0] > 0:
             raise ParameterError("Q", f"must be positive definite (smallest eigenvalue {evq[0]:.3g})")
-    Acl = closed_loop_matrix(K, mass)
-    ev = np.linalg.eigvals(Acl)
-    if not np.all(ev.real < 0):
-        raise ParameterError("kp/kd", f"A − BK must be Hurwitz; its eigenvalues {np.round(ev, 6).tolist()} include Re ≥ 0")
-    P = scipy.linalg.solve_continuous_lyapunov(Acl.T, -Q)
-    P = 0.5 * (P + P.T)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # judged below by the residual, not by scipy's warnings
+        Acl = closed_loop_matrix(K, mass)
+        if not np.all(np.isfinite(Acl)):
+            raise ParameterError("kp/kd", f"K/m overflows (mass {mass:g}, K up to {np.max(np.abs(K)):g}); scale the gains to the vehicle")
+        ev = np.linalg.eigvals(Acl)
+        if not np.all(ev.real < 0):
+            raise ParameterError("kp/kd", f"A − BK must be Hurwitz; its eigenvalues {np.round(ev, 6).tolist()} include Re ≥ 0")
+        P = scipy.linalg.solve_continuous_lyapunov(Acl.T, -Q)
+        P = 0.5 * (P + P.T)
+        res = P @ Acl + Acl.T @ P + Q
+        ok = np.all(np.isfinite(P)) and np.linalg.norm(res) <= 1e-8 * np.linalg.norm(Q)
+    if not ok:
+        raise ParameterError("kp/kd", "the Lyapunov equation P(A − BK) + (A − BK)ᵀP = −Q has no accurate solution for these "
+                             f"gains and mass (mass {mass:g}, kp/kd up to {np.max(np.abs(K)):g}): scale the gains to the vehicle")
     evp = np.linalg.eigvalsh(P)
     if not evp[0] > 0:
         raise ParameterError("P", f"the Lyapunov solution must be positive definite (smallest eigenvalue {evp[0]:.3g})")
