@@ -173,7 +173,9 @@ def test_diverging_run_is_a_reported_failure_with_outputs(tmp_path, capsys):
              "--set", "controller.k2=300", "--set", "simulation.dt=0.01", "--set", "simulation.t_final=200"]
     rc, stdout, stderr = run_cli(["run", "quadrotor", "--out", str(out), "--no-cache", *stiff], capsys)
     assert rc == 1
-    assert "NONFINITE" in stderr and "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1
+    lines = [ln for ln in stderr.strip().splitlines() if not ln.startswith("thrusttrack: warning:")]
+    assert "fastest closed-loop mode" in stderr  # the step-size check warned, with the numbers
+    assert "NONFINITE" in stderr and "Traceback" not in stderr and len(lines) == 1
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "NONFINITE" and summary["ok"] is False
     assert summary["t_fail"] is not None and summary["t_fail"] < 1.0
