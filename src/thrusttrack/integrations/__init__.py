@@ -1,0 +1,1 @@
+"""Optional integrations with other simulators (each needs its extra: thrusttrack[basilisk], thrusttrack[rotorpy])."""
