@@ -3,6 +3,7 @@
     thrusttrack run [SCENARIO|FILE] [--out DIR] [--set key=value ...] [--quiet] [--no-cache]
     thrusttrack scenarios
     thrusttrack show SCENARIO [--set key=value ...]
+    thrusttrack sweep SCENARIO [--n N] [--seed S] [--out DIR] [--replay CASE] ...
 
 Exit codes: 0 the run ended with status OK; 1 the run finished but its status is a
 failure (THRUST_REVERSED, NONFINITE, …; the outputs are written); 2 bad input (one
@@ -64,6 +65,24 @@ def _parser() -> argparse.ArgumentParser:
     s = sub.add_parser("show", help="print a scenario with every default filled in")
     s.add_argument("scenario", help="a built-in name or a .toml file")
     s.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[])
+
+    w = sub.add_parser("sweep", help="Monte Carlo robustness sweep around a scenario (crash-safe, resumable)")
+    w.add_argument("scenario", help="a built-in name (e.g. quadrotor-hover) or a .toml file")
+    w.add_argument("--n", type=int, default=1000, help="number of cases (default 1000)")
+    w.add_argument("--seed", type=int, default=0, help="case i is drawn from the seed and i alone (default 0)")
+    w.add_argument("--chunk", type=int, default=250, help="cases per batched chunk, the unit of resumption (default 250)")
+    w.add_argument("--max-attitude-deg", type=float, default=180.0,
+                   help="initial attitude error bound in degrees; 180 = uniform on SO(3) (default)")
+    w.add_argument("--position-error", type=float, default=1.0, help="radius of the initial position error ball, m (default 1)")
+    w.add_argument("--velocity-error", type=float, default=0.0, help="radius of the initial velocity error ball, m/s (default 0)")
+    w.add_argument("--disturbance", type=float, default=0.0,
+                   help="bound of a band-limited random unknown force per case, N (default 0: none)")
+    w.add_argument("--tol", type=float, default=0.01, help="converged: final position error below this, m (default 0.01)")
+    w.add_argument("--out", metavar="DIR", help="the sweep's store (default ./thrusttrack-out/<scenario>-sweep-n<N>-seed<S>)")
+    w.add_argument("--replay", type=int, metavar="CASE", help="run this one case alone and write its figures and data")
+    w.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[])
+    w.add_argument("--quiet", action="store_true", help="no progress and no summary")
+    w.add_argument("--no-cache", action="store_true", help="do not use the persistent JAX compilation cache")
     return p
 
 
@@ -313,6 +332,53 @@ def _show(args, out, err) -> int:
     return EXIT_OK
 
 
+def _sweep(args, out, err) -> int:
+    from .scenarios import load
+    from .sweep import SweepSpec, replay, run_sweep
+
+    _configure_cache(not args.no_cache, err)
+    spec = SweepSpec(n=args.n, seed=args.seed, chunk=args.chunk, max_attitude_deg=args.max_attitude_deg,
+                     position_error=args.position_error, velocity_error=args.velocity_error,
+                     disturbance=args.disturbance, tol=args.tol)
+    scn = load(args.scenario, args.overrides)
+    if args.replay is not None:
+        dest = args.out or os.path.join("thrusttrack-out", f"{scn.name}-seed{spec.seed}-case{args.replay}")
+        _check_destination(dest)
+        result = replay(scn, spec, args.replay)
+        summary = {"scenario": scn.name, "case": args.replay, "seed": spec.seed, **result.summary()}
+        _write_outputs(dest, scn, result, summary, f"{scn.name}: case {args.replay} (seed {spec.seed})")
+        if not args.quiet:
+            print(f"case {args.replay}: {result.status.name}, final error {summary['final_position_error_m']:.3g} m, "
+                  f"min u {summary['min_thrust_N']:.3g} N; outputs in {dest}", file=out)
+        return EXIT_OK if result.ok else EXIT_FAILED_RUN
+    dest = args.out or os.path.join("thrusttrack-out", f"{scn.name}-sweep-n{spec.n}-seed{spec.seed}")
+    tic = time.perf_counter()
+    state = {"t": tic, "done": None}
+
+    def progress(done, total):
+        now = time.perf_counter()
+        if not args.quiet:
+            if state["done"] is not None and done > state["done"]:
+                rate = (done - state["done"]) * spec.chunk / (now - state["t"])
+                print(f"\rchunks {done}/{total}  ({rate:,.0f} cases/s)", end="", file=err, flush=True)
+            else:
+                print(f"\rchunks {done}/{total}", end="", file=err, flush=True)
+        state["t"], state["done"] = now, done
+
+    result = run_sweep(scn, spec, dest, progress=progress)
+    s = result.summary()
+    if not args.quiet:
+        print("", file=err)
+        print(f"sweep           {scn.name}: {s['n']} cases, seed {s['seed']}, {time.perf_counter() - tic:.1f} s\n"
+              f"converged       {s['converged_fraction']:.2%} (final error < {s['tol_m']:g} m, finite, u ≥ 0)\n"
+              f"thrust reversed {s['thrust_reversed_fraction']:.2%}; ended at a thrust limit {s['ended_at_thrust_limit_fraction']:.2%}\n"
+              f"non-finite      {s['nonfinite_count']}\n"
+              f"worst case      {s['worst'][0]['case']} (final error {s['worst'][0]['final_error_m']:.3g} m); "
+              f"replay: thrusttrack sweep {args.scenario} --n {spec.n} --seed {spec.seed} --replay {s['worst'][0]['case']}\n"
+              f"outputs         {dest}/ (summary.json, results.npz, worst.csv, basin.png, chunks/)", file=out)
+    return EXIT_OK if s["nonfinite_count"] == 0 else EXIT_FAILED_RUN
+
+
 def main(argv=None) -> int:
     """Entry point of ``thrusttrack``; returns the exit code."""
     out, err = sys.stdout, sys.stderr
@@ -326,8 +392,8 @@ def main(argv=None) -> int:
         try:
             args = _parser().parse_args(argv)
             if args.command is None:
-                raise _UsageError("choose a command: run, scenarios or show (see `thrusttrack --help`)")
-            return {"run": _run, "scenarios": _scenarios, "show": _show}[args.command](args, out, err)
+                raise _UsageError("choose a command: run, scenarios, show or sweep (see `thrusttrack --help`)")
+            return {"run": _run, "scenarios": _scenarios, "show": _show, "sweep": _sweep}[args.command](args, out, err)
         except _UsageError as exc:
             print(f"thrusttrack: error: {exc}", file=err)
             return EXIT_BAD_INPUT

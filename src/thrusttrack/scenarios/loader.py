@@ -26,7 +26,7 @@ from .tomlio import apply_overrides, dumps, parse_override
 
 __all__ = ["Scenario", "Setup", "load", "loads", "builtin_names", "builtin_text"]
 
-BUILTINS = ("quadrotor", "nanosat", "nanosat-bounded")
+BUILTINS = ("quadrotor", "nanosat", "nanosat-bounded", "quadrotor-hover")
 
 
 def builtin_names() -> tuple[str, ...]:

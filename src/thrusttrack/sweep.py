@@ -1,0 +1,385 @@
+"""Monte Carlo robustness sweeps with a crash-safe chunk store.
+
+A sweep samples N initial conditions around a scenario (attitude uniform on SO(3) or
+within a maximum angle, position and velocity errors uniform in balls of stated radii,
+optionally a band-limited unknown force per case), runs them batched (``vmap`` over
+the same closed-loop ``run`` as :func:`thrusttrack.simulate`), and reduces each run to
+a row of summaries: final and maximum position error, minimum and final thrust, time
+at the thrust limits, non-finite flag and failure time.
+
+Case ``i`` is drawn from ``numpy.random.default_rng([seed, i])`` alone, so any case
+can be replayed by itself (``replay``), and the cases do not depend on the chunking.
+
+The store (``out_dir``): ``manifest.json`` (what the sweep is), ``chunks/chunk_K.npz``
+(one per chunk, each written to a temporary file and renamed into place, so a chunk is
+either complete or absent), then ``results.npz``, ``summary.json``, ``worst.csv`` and
+``basin.png``. Killed at any moment and restarted with the same arguments, a sweep
+runs only the chunks that are absent; the final result equals an uninterrupted run's
+bit for bit (every chunk has the same batch shape: the last one is padded).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import tempfile
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import so3
+from ._validate import finite_scalar
+from .body import State
+from .disturbances import BandLimited, Sum
+from .errors import ParameterError
+from .laws.backstepping import Ext
+from .laws.controller import _initial_ext
+from .plant import Plant
+from .simulate import RunSpec, _spec, run
+
+__all__ = ["SweepSpec", "SweepResult", "sample_case", "run_sweep", "replay", "load_results"]
+
+FIELDS = ("final_error", "max_error_late", "min_u", "final_u", "frac_u_min", "frac_u_max", "ends_at_limit",
+          "nonfinite", "t_fail", "final_V", "tilt0_deg", "angle0_deg", "pos0_error")
+MAX_RECORDS = 200
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """What a sweep samples and how it judges a case.
+
+    n : number of cases ≥ 1; seed : integer ≥ 0; chunk : cases per batched chunk ≥ 1
+    max_attitude_deg : attitude error bound, (0, 180]; 180 means uniform on SO(3)
+    position_error, velocity_error : radii (m, m/s) of the uniform balls around p_d(0), ṗ_d(0)
+    disturbance : bound (N) of a band-limited random unknown force per case (0: none)
+    tol : m; a case converged if it ends finite, with u ≥ 0 and position error < tol
+    """
+
+    n: int
+    seed: int = 0
+    chunk: int = 250
+    max_attitude_deg: float = 180.0
+    position_error: float = 1.0
+    velocity_error: float = 0.0
+    disturbance: float = 0.0
+    tol: float = 0.01
+
+    def __post_init__(self):
+        for name, lo in (("n", 1), ("seed", 0), ("chunk", 1)):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < lo:
+                raise ParameterError(f"--{name}", f"must be an integer ≥ {lo}", v)
+        a = finite_scalar("--max-attitude-deg", self.max_attitude_deg, positive=True)
+        if a > 180.0:
+            raise ParameterError("--max-attitude-deg", "must be in (0, 180] degrees", a)
+        finite_scalar("--position-error", self.position_error, nonneg=True)
+        finite_scalar("--velocity-error", self.velocity_error, nonneg=True)
+        finite_scalar("--disturbance", self.disturbance, nonneg=True)
+        finite_scalar("--tol", self.tol, positive=True)
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.n // self.chunk)
+
+
+def _ball(rng, radius):
+    d = rng.normal(size=3)
+    n = np.linalg.norm(d)
+    return d / n * radius * rng.uniform() ** (1.0 / 3.0) if n > 0 else np.zeros(3)
+
+
+def sample_case(setup, spec: SweepSpec, i: int):
+    """(state0, disturbance or None) of case ``i``: a pure function of (seed, i)."""
+    rng = np.random.default_rng([spec.seed, i])
+    traj = setup.controller.trajectory
+    ref0 = np.asarray(traj.derivatives(float(setup.sim.get("t0", 0.0))))
+    base = setup.state0
+    if spec.max_attitude_deg >= 180.0:
+        R = so3.random_rotation(rng)
+    else:
+        R = so3.random_rotation(rng, max_angle=np.radians(spec.max_attitude_deg)) @ np.asarray(base.R)
+    p = ref0[0] + _ball(rng, spec.position_error)
+    v = ref0[1] + _ball(rng, spec.velocity_error)
+    dist = None
+    if spec.disturbance > 0:
+        dist = BandLimited(bound=spec.disturbance, band=(0.05, 1.0), seed=int(rng.integers(0, 2**31 - 1)))
+    return State(p, v, np.asarray(R), np.asarray(base.w, dtype=float)), dist
+
+
+def _plant_for(plant: Plant, dist):
+    if dist is None:
+        return plant
+    d = dist if plant.disturbance is None else Sum((plant.disturbance, dist))
+    return Plant(body=plant.body, forces=plant.forces, torques=plant.torques, disturbance=d, limits=plant.limits)
+
+
+def _sim_spec(setup) -> tuple[RunSpec, float, float]:
+    sim = dict(setup.sim)
+    t_final, dt = float(sim["t_final"]), float(sim["dt"])
+    rate = sim.get("control_rate")
+    spec, dt = _spec(0.0, t_final, dt, rate, 1)
+    units = spec.n_records  # with record_every = 1
+    every = max(1, -(-units // MAX_RECORDS))
+    spec, dt = _spec(0.0, t_final, dt, rate, every)
+    return spec, dt, t_final
+
+
+_BATCH_RUN: dict = {}
+
+
+def _batched(law_fn, spec: RunSpec, batched_plant: bool):
+    key = (law_fn, spec, batched_plant)
+    if key not in _BATCH_RUN:
+        f = jax.vmap(lambda params, traj, plant, s0, e0, t0, dt: run(law_fn, params, traj, plant, s0, e0, t0, dt, spec),
+                     in_axes=(None, None, 0 if batched_plant else None, 0, 0, None, None))
+        _BATCH_RUN[key] = jax.jit(f)
+    return _BATCH_RUN[key]
+
+
+def _tilt_deg(params, traj, state):
+    """Angle between the thrust axis Re and the desired force g_d at t = 0 (deg)."""
+    ref = traj.reference(0.0)
+    from .laws.backstepping import _g_desired
+
+    gd = _g_desired(params, ref, jnp.zeros(()), jnp.concatenate([jnp.asarray(state.p), jnp.asarray(state.v)]))
+    n = jnp.asarray(state.R) @ params.e
+    c = jnp.dot(n, gd) / jnp.maximum(jnp.linalg.norm(gd), 1e-300)
+    return float(np.degrees(np.arccos(np.clip(float(c), -1.0, 1.0))))
+
+
+def run_chunk(setup, spec: SweepSpec, k: int) -> dict:
+    """Run chunk ``k`` (cases k·chunk … ) batched; returns its summary rows (numpy)."""
+    lo = k * spec.chunk
+    idx = np.arange(lo, lo + spec.chunk)
+    real = idx < spec.n
+    cases = [sample_case(setup, spec, int(i) if r else lo) for i, r in zip(idx, real)]  # pad with case lo
+    ctrl, plant = setup.controller, setup.plant
+    rspec, dt, t_final = _sim_spec(setup)
+    states = jax.tree.map(lambda *a: jnp.asarray(np.stack(a)), *[c[0] for c in cases])
+    ext0 = jax.vmap(lambda s: _initial_ext(ctrl.params, ctrl.trajectory, jnp.asarray(0.0), s))(states)
+    batched_plant = spec.disturbance > 0
+    if batched_plant:
+        plants = [_plant_for(plant, c[1]) for c in cases]
+        plant_arg = jax.tree.map(lambda *a: jnp.stack([jnp.asarray(x) for x in a]), *plants)
+    else:
+        plant_arg = plant
+    f = _batched(ctrl.law, rspec, batched_plant)
+    recs, alive, t_fail = f(ctrl.params, ctrl.trajectory, plant_arg, states, ext0, jnp.asarray(0.0), jnp.asarray(dt))
+    recs = jax.tree.map(np.asarray, recs)
+    alive, t_fail = np.asarray(alive), np.asarray(t_fail)
+    err = np.linalg.norm(recs["p"] - recs["p_d"], axis=-1)  # (B, T)
+    t = recs["t"][0]
+    late = t >= 0.8 * t_final
+    lim = plant.limits
+    u = recs["u"]
+    lo_u = float(lim.thrust_min) if lim is not None else -np.inf
+    hi_u = float(lim.thrust_max) if lim is not None else np.inf
+    rows = {
+        "index": idx[real],
+        "final_error": err[:, -1],
+        "max_error_late": np.max(err[:, late], axis=1),
+        "min_u": np.min(u, axis=1),
+        "final_u": u[:, -1],
+        "frac_u_min": np.mean(u <= lo_u * (1 + 1e-12), axis=1) if np.isfinite(lo_u) else np.zeros(len(idx)),
+        "frac_u_max": np.mean(u >= hi_u * (1 - 1e-12), axis=1) if np.isfinite(hi_u) else np.zeros(len(idx)),
+        "ends_at_limit": (u[:, -1] <= lo_u * (1 + 1e-12)) | (u[:, -1] >= hi_u * (1 - 1e-12)),
+        "nonfinite": ~alive,
+        "t_fail": t_fail,
+        "final_V": recs["V"][:, -1],
+        "tilt0_deg": np.array([_tilt_deg(ctrl.params, ctrl.trajectory, c[0]) for c in cases]),
+        "angle0_deg": np.array([np.degrees(np.linalg.norm(np.asarray(so3.log(np.asarray(setup.state0.R).T @ c[0].R))))
+                                for c in cases]),
+        "pos0_error": np.array([np.linalg.norm(c[0].p - np.asarray(ctrl.trajectory.derivatives(0.0))[0]) for c in cases]),
+    }
+    return {k_: (v[real] if k_ != "index" else v) for k_, v in rows.items()}
+
+
+# ----------------------------------------------------------------------------
+# the store
+# ----------------------------------------------------------------------------
+
+def _atomic_write(path: str, write: Callable[[str], None]) -> None:
+    d = os.path.dirname(path)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.splitext(path)[1], dir=d)
+    os.close(fd)
+    try:
+        write(tmp)
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    dfd = os.open(d, os.O_RDONLY)
+    try:
+        os.fsync(dfd)
+    finally:
+        os.close(dfd)
+
+
+def _manifest(scenario, spec: SweepSpec) -> dict:
+    from . import __version__
+
+    text = scenario.to_toml()
+    return {"kind": "thrusttrack-sweep", "scenario": scenario.name,
+            "scenario_sha256": hashlib.sha256(text.encode()).hexdigest(),
+            "spec": dataclasses.asdict(spec), "thrusttrack_version": __version__}
+
+
+def _chunk_path(out_dir: str, k: int) -> str:
+    return os.path.join(out_dir, "chunks", f"chunk_{k:06d}.npz")
+
+
+def _open_store(out_dir: str, manifest: dict) -> None:
+    os.makedirs(os.path.join(out_dir, "chunks"), exist_ok=True)
+    mpath = os.path.join(out_dir, "manifest.json")
+    if os.path.exists(mpath):
+        try:
+            with open(mpath, encoding="utf-8") as fh:
+                old = json.load(fh)
+        except (OSError, ValueError):
+            raise ParameterError("--out", f"{mpath} is not a sweep manifest; use a new folder") from None
+        if old != manifest:
+            diff = [k for k in manifest if old.get(k) != manifest[k]]
+            raise ParameterError("--out", f"holds a different sweep (differs in {', '.join(diff)}); "
+                                 "use a new folder, or the same arguments to resume", out_dir)
+    else:
+        def w(tmp):
+            with open(tmp, "w", encoding="utf-8") as fh:
+                json.dump(manifest, fh, indent=2)
+        _atomic_write(mpath, w)
+
+
+def _done_chunks(out_dir: str, spec: SweepSpec) -> set[int]:
+    done = set()
+    for k in range(spec.n_chunks):
+        p = _chunk_path(out_dir, k)
+        if os.path.exists(p):
+            try:
+                with np.load(p) as z:
+                    expect = min(spec.chunk, spec.n - k * spec.chunk)
+                    if z["index"].shape == (expect,) and all(f in z for f in FIELDS):
+                        done.add(k)
+            except (OSError, ValueError, KeyError):
+                pass  # unreadable: recompute (cannot happen with atomic renames, but be safe)
+    return done
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepResult:
+    """All cases of a sweep (arrays indexed by case) and the spec."""
+
+    spec: SweepSpec
+    rows: dict
+
+    @property
+    def converged(self) -> np.ndarray:
+        r = self.rows
+        return (~r["nonfinite"]) & (r["final_error"] < self.spec.tol) & (r["min_u"] >= 0.0)
+
+    def summary(self, n_worst: int = 10) -> dict:
+        r, n = self.rows, self.spec.n
+        reversed_ = (~r["nonfinite"]) & (r["final_u"] < 0)
+        order = np.argsort(np.where(r["nonfinite"], np.inf, r["final_error"]))[::-1][:n_worst]
+        return {
+            "n": n, "seed": self.spec.seed,
+            "converged_fraction": float(np.mean(self.converged)),
+            "tol_m": self.spec.tol,
+            "thrust_reversed_fraction": float(np.mean(reversed_)),
+            "ended_at_thrust_limit_fraction": float(np.mean((~r["nonfinite"]) & r["ends_at_limit"])),
+            "nonfinite_count": int(np.sum(r["nonfinite"])),
+            "worst": [{"case": int(r["index"][i]), "final_error_m": float(r["final_error"][i]),
+                       "tilt0_deg": float(r["tilt0_deg"][i]), "pos0_error_m": float(r["pos0_error"][i]),
+                       "min_u_N": float(r["min_u"][i]), "nonfinite": bool(r["nonfinite"][i])} for i in order],
+            "spec": dataclasses.asdict(self.spec),
+        }
+
+
+def load_results(out_dir: str, spec: SweepSpec) -> SweepResult:
+    parts = []
+    for k in range(spec.n_chunks):
+        with np.load(_chunk_path(out_dir, k)) as z:
+            parts.append({f: z[f] for f in ("index",) + FIELDS})
+    rows = {f: np.concatenate([p[f] for p in parts]) for f in ("index",) + FIELDS}
+    return SweepResult(spec=spec, rows=rows)
+
+
+def run_sweep(scenario, spec: SweepSpec, out_dir: str, progress: Callable[[int, int], None] | None = None) -> SweepResult:
+    """Run (or resume) the sweep of ``scenario`` into ``out_dir``; returns the SweepResult."""
+    setup = scenario.setup
+    _open_store(out_dir, _manifest(scenario, spec))
+    done = _done_chunks(out_dir, spec)
+    if progress is not None:
+        progress(len(done), spec.n_chunks)
+    for k in range(spec.n_chunks):
+        if k in done:
+            continue
+        rows = run_chunk(setup, spec, k)
+        _atomic_write(_chunk_path(out_dir, k), lambda tmp, rows=rows: np.savez(tmp, **rows))
+        done.add(k)
+        if progress is not None:
+            progress(len(done), spec.n_chunks)
+    result = load_results(out_dir, spec)
+    write_report(result, out_dir)
+    return result
+
+
+def write_report(result: SweepResult, out_dir: str) -> None:
+    r = result.rows
+    _atomic_write(os.path.join(out_dir, "results.npz"), lambda tmp: np.savez(tmp, **r, converged=result.converged))
+    s = result.summary()
+
+    def wj(tmp):
+        with open(tmp, "w", encoding="utf-8") as fh:
+            json.dump(s, fh, indent=2)
+            fh.write("\n")
+
+    _atomic_write(os.path.join(out_dir, "summary.json"), wj)
+
+    def wc(tmp):
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write("case,final_error_m,tilt0_deg,pos0_error_m,min_u_N,nonfinite\n")
+            for w in s["worst"]:
+                fh.write(f"{w['case']},{w['final_error_m']!r},{w['tilt0_deg']!r},{w['pos0_error_m']!r},{w['min_u_N']!r},{w['nonfinite']}\n")
+
+    _atomic_write(os.path.join(out_dir, "worst.csv"), wc)
+    _atomic_write(os.path.join(out_dir, "basin.png"), lambda tmp: _basin_png(result, tmp))
+
+
+def _basin_png(result: SweepResult, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    r, ok = result.rows, result.converged
+    fig, ax = plt.subplots(figsize=(6.4, 4.6))
+    ax.scatter(r["tilt0_deg"][ok], r["pos0_error"][ok], s=6, c="C2", label=f"converged ({ok.mean():.1%})", alpha=0.7)
+    ax.scatter(r["tilt0_deg"][~ok], r["pos0_error"][~ok], s=10, c="C3", marker="x", label="not converged", alpha=0.9)
+    ax.set_xlabel("initial angle between thrust axis Re and desired force g_d [deg]")
+    ax.set_ylabel("initial position error [m]")
+    ax.set_xlim(0, 180)
+    ax.set_title(f"basin: {result.spec.n} cases, seed {result.spec.seed}, tol {result.spec.tol:g} m")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, format="png")
+    plt.close(fig)
+
+
+def replay(scenario, spec: SweepSpec, i: int, **sim_kw):
+    """Run case ``i`` of the sweep alone with :func:`thrusttrack.simulate`; returns its SimResult."""
+    from .simulate import simulate
+
+    if not isinstance(i, (int, np.integer)) or not 0 <= i < spec.n:
+        raise ParameterError("--replay", f"must be a case index in [0, {spec.n - 1}]", i)
+    setup = scenario.setup
+    s0, dist = sample_case(setup, spec, int(i))
+    sim = dict(setup.sim)
+    sim.update(sim_kw)
+    return simulate(setup.controller, s0, plant=_plant_for(setup.plant, dist), **sim)
