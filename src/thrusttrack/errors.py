@@ -32,7 +32,6 @@ class Status(enum.IntEnum):
     OK = 0
     NONFINITE = 1          # a state or command became NaN/inf: the run stopped there
     THRUST_REVERSED = 2    # converged (or ended) with u < 0: no rotor or thruster can do that
-    THRUST_SINGULAR = 3    # |u| fell below the law's floor (the law divides by u)
 
     @property
     def message(self) -> str:
@@ -40,5 +39,4 @@ class Status(enum.IntEnum):
             Status.OK: "ok",
             Status.NONFINITE: "a state or command became non-finite; the run stopped at that time",
             Status.THRUST_REVERSED: "the thrust u went negative (thrust reversed), which no rotor or thruster can produce",
-            Status.THRUST_SINGULAR: "|u| fell below the law's floor; the law divides by u",
         }[self]
