@@ -281,6 +281,33 @@ def test_sample_and_hold_floor_10_and_100hz(tb, nanosat_10hz):
     assert 8.0 < dev[10] / dev[100] < 13.0
 
 
+# the nanosat on an ellipse (5 m × 3 m, 60 s, climbing 5 cm/s): the steady command varies
+OM = 2 * np.pi / 60
+ELLIPSE = [f'reference={{shape = "lissajous", amplitude = [5, 3, 0], omega = [{OM!r}, {OM!r}, 0], '
+           f'phase = [0, {np.pi / 2!r}, 0], velocity = [0, 0, 0.05]}}',
+           "initial.rpy_deg=[0, 0, -90]", "simulation.t_final=100"]
+
+
+@needs_bsk
+def test_sample_and_hold_floor_where_the_command_varies(tb):
+    """Where the steady command is not constant the hold leaves a floor, and it shrinks
+    tenfold in position (hundredfold in V) from 10 to 100 Hz; V is non-increasing
+    until it reaches the floor. Measured: 1.7e-5 → 1.8e-6 m, V 8.1e-10 → 8.6e-12."""
+    s = tt.scenarios.load("nanosat", overrides=ELLIPSE)
+    floor = {}
+    for rate in (10.0, 100.0):
+        r = tb.run_scenario(s, control_rate=rate)
+        assert r.ok
+        tail = r.t >= 70.0
+        floor[rate] = (r.position_error[tail].max(), r.V[tail].max())
+        above = r.V > floor[rate][1]
+        reach = np.argmin(above)  # first sample at the floor
+        assert reach > 0 and monotone_violation(r.V[:reach + 1], rtol=0.0, atol=V_FLOOR) <= 0.0
+    assert 1e-6 < floor[100.0][0] < floor[10.0][0] < 1e-4
+    assert 7.0 < floor[10.0][0] / floor[100.0][0] < 13.0
+    assert 50.0 < floor[10.0][1] / floor[100.0][1] < 170.0
+
+
 @needs_bsk
 def test_bounded_nanosat_inside_limits_and_converges(tb):
     """Figs 5–6 in Basilisk at 10 Hz: every torque written to the effector (each 10 ms

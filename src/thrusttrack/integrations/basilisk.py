@@ -535,7 +535,8 @@ def simulate(controller, state0, *, t_final, dt, control_rate=DEFAULT_CONTROL_RA
                                   control_rate=float(control_rate),
                                   meta={"thrust_axis": np.asarray(plant.body.thrust_axis).tolist(),
                                         "plant": "basilisk", "basilisk_version": getattr(Basilisk, "__version__", None),
-                                        "integrator": "svIntegratorRK4", "substeps": mod.substeps})
+                                        "integrator": "svIntegratorRK4", "substeps": mod.substeps,
+                                        "record_every": int(record_every)})
 
 
 def run_scenario(scenario, *, control_rate=None, progress=None) -> SimResult:
