@@ -14,7 +14,7 @@ from .body import RigidBody, State, validate_state  # noqa: E402
 from .errors import ParameterError, Status  # noqa: E402
 from .forces import (ConstantForce, ForceFunction, Gravity, LinearDrag,  # noqa: E402
                      QuadraticDrag, TorqueFunction)
-from .laws import Backstepping, Ext, Heading, Redesign, law  # noqa: E402
+from .laws import Backstepping, Ext, Heading, Observer, Redesign, law  # noqa: E402
 from .plant import Limits, Plant  # noqa: E402
 from .result import SimResult  # noqa: E402
 from .simulate import simulate  # noqa: E402
@@ -24,6 +24,6 @@ __version__ = "0.1.0"
 __all__ = [
     "so3", "trajectories", "disturbances", "RigidBody", "State", "validate_state", "ParameterError", "Status",
     "Gravity", "ConstantForce", "LinearDrag", "QuadraticDrag", "ForceFunction", "TorqueFunction",
-    "Backstepping", "Ext", "Heading", "Redesign", "law", "Limits", "Plant", "SimResult", "simulate",
+    "Backstepping", "Ext", "Heading", "Observer", "Redesign", "law", "Limits", "Plant", "SimResult", "simulate",
 ]
 from . import scenarios  # noqa: E402,F401  (tt.scenarios.load("quadrotor"))

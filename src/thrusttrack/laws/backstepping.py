@@ -29,6 +29,7 @@ import jax.numpy as jnp
 
 from .. import so3
 from ..forces import total_force, total_torque
+from . import observer as _obs
 from .heading import heading_rate
 
 __all__ = ["Ext", "Command", "Diagnostics", "law", "lyapunov", "n_eps"]
@@ -116,14 +117,20 @@ def _force(params, x):
     return total_force(params.forces, x[:3], x[3:], params.mass)
 
 
-def _xdot_known(params, x, g):
-    return jnp.concatenate([x[3:], (_force(params, x) + g) / params.mass])
+def _known_force(params, x, dhat):
+    """f(x), plus the observer's estimate d̂ when there is one (held constant by the law)."""
+    f = _force(params, x)
+    return f if dhat is None else f + dhat
 
 
-def _g_desired(params, ref, s, x):
-    """g_d(s, x) = m p̈_d − K z0 − f(x) − η0 n_ε0(BᵀPz0)  (eq. 26, corrected)."""
+def _xdot_known(params, x, g, dhat=None):
+    return jnp.concatenate([x[3:], (_known_force(params, x, dhat) + g) / params.mass])
+
+
+def _g_desired(params, ref, s, x, dhat=None):
+    """g_d(s, x) = m p̈_d − K z0 − f(x) − d̂ − η0 n_ε0(BᵀPz0)  (eq. 26, corrected; d̂ only with an observer)."""
     z0 = x - _x_ref(ref, s)
-    gd = params.mass * _taylor(ref.p, s, 2) - params.K @ z0 - _force(params, x)
+    gd = params.mass * _taylor(ref.p, s, 2) - params.K @ z0 - _known_force(params, x, dhat)
     if params.redesign is not None:
         rd = params.redesign
         w0 = _bt(params, params.P @ z0)
@@ -136,19 +143,32 @@ def _b_columns(params, x):
     return jnp.concatenate([jnp.zeros((3, 3), dtype=x.dtype), jnp.eye(3, dtype=x.dtype) / params.mass], axis=1)
 
 
-def _a_desired(params, ref, s, x, R, u):
+def _dhat_columns(params, x):
+    """With an observer, the d̂-tangents (4, 3) that go with the time tangent (0: d̂ is
+    held) and with the three columns of B (L e_j: d̂ = L(mv − ξ) moves by L per unit of
+    m·v), so that the "M" columns come out as N = (∂ₓψ)B + (∂_d̂ψ)L."""
+    L = params.observer.gain
+    return jnp.concatenate([jnp.zeros((1, 3), dtype=x.dtype), jnp.diag(L).astype(x.dtype)], axis=0)
+
+
+def _a_desired(params, ref, s, x, R, u, dhat=None):
     """a_d(s, x, R, u) = ġ_d − BᵀPz0 − k1 z1 − η1 M1 n_ε1(M1ᵀz1)  (corrected).
 
     ġ_d (along the known dynamics) and the three columns of M1 = (∂ₓg_d)B are four
-    forward-mode tangents of one linearisation of g_d.
+    forward-mode tangents of one linearisation of g_d. With an observer, d̂ is a
+    fourth argument and M1 stands for N1 = (∂ₓg_d)B + (∂_d̂g_d)L (docs/robust.md).
     """
     e = params.e
     g = R @ e * u
-    xdot = _xdot_known(params, x, g)
-    gd, gd_lin = jax.linearize(lambda s_, x_: _g_desired(params, ref, s_, x_), s, x)
+    xdot = _xdot_known(params, x, g, dhat)
     ds = jnp.array([1.0, 0.0, 0.0, 0.0], dtype=x.dtype)
     dx = jnp.concatenate([xdot[None], _b_columns(params, x)], axis=0)
-    tang = jax.vmap(gd_lin)(ds, dx)          # (4, 3): ġ_d, then M1's columns
+    if dhat is None:
+        gd, gd_lin = jax.linearize(lambda s_, x_: _g_desired(params, ref, s_, x_), s, x)
+        tang = jax.vmap(gd_lin)(ds, dx)          # (4, 3): ġ_d, then M1's columns
+    else:
+        gd, gd_lin = jax.linearize(lambda s_, x_, d_: _g_desired(params, ref, s_, x_, d_), s, x, dhat)
+        tang = jax.vmap(gd_lin)(ds, dx, _dhat_columns(params, x))
     gd_dot, M1 = tang[0], tang[1:].T
     z0 = x - _x_ref(ref, s)
     z1 = g - gd
@@ -159,21 +179,26 @@ def _a_desired(params, ref, s, x, R, u):
     return a, (gd, z0, z1, M1)
 
 
-def _levels_general(params, ref, x, R, w, u, u_dot):
+def _levels_general(params, ref, x, R, w, u, u_dot, dhat=None):
     s = jnp.zeros((), dtype=x.dtype)
     e = params.e
     g = R @ e * u
     gdot = R @ (jnp.cross(w, e) * u + e * u_dot)
-    xdot = _xdot_known(params, x, g)
-    # ȧ_d along the known dynamics and M2 = (∂ₓa_d)B: four tangents of one linearisation
-    a, a_lin, (gd, z0, z1, M1) = jax.linearize(
-        lambda s_, x_, R_, u_: _a_desired(params, ref, s_, x_, R_, u_), s, x, R, u, has_aux=True)
+    xdot = _xdot_known(params, x, g, dhat)
     z3 = jnp.zeros((3, 3, 3), dtype=x.dtype)
     ds = jnp.array([1.0, 0.0, 0.0, 0.0], dtype=x.dtype)
     dx = jnp.concatenate([xdot[None], _b_columns(params, x)], axis=0)
     dR = jnp.concatenate([(R @ so3.hat(w))[None], z3], axis=0)
     du = jnp.stack([u_dot, 0.0 * u_dot, 0.0 * u_dot, 0.0 * u_dot])
-    tang = jax.vmap(a_lin)(ds, dx, dR, du)
+    # ȧ_d along the known dynamics and M2 = (∂ₓa_d)B: four tangents of one linearisation
+    if dhat is None:
+        a, a_lin, (gd, z0, z1, M1) = jax.linearize(
+            lambda s_, x_, R_, u_: _a_desired(params, ref, s_, x_, R_, u_), s, x, R, u, has_aux=True)
+        tang = jax.vmap(a_lin)(ds, dx, dR, du)
+    else:  # with an observer: M1, M2 stand for N1, N2 (d̂ held; its B-column tangents L e_j)
+        a, a_lin, (gd, z0, z1, M1) = jax.linearize(
+            lambda s_, x_, R_, u_, d_: _a_desired(params, ref, s_, x_, R_, u_, d_), s, x, R, u, dhat, has_aux=True)
+        tang = jax.vmap(a_lin)(ds, dx, dR, du, _dhat_columns(params, x))
     a_dot, M2 = tang[0], tang[1:].T
     z2 = gdot - a
     b = a_dot - z1 - params.k2 * z2
@@ -194,9 +219,9 @@ def _levels_general(params, ref, x, R, w, u, u_dot):
 # closed form (constant f, no redesign): docs/derivation.md §3
 # ----------------------------------------------------------------------------
 
-def _levels_closed(params, ref, x, R, w, u, u_dot):
+def _levels_closed(params, ref, x, R, w, u, u_dot, dhat=None):
     m, K, P, k1, k2, e = params.mass, params.K, params.P, params.k1, params.k2, params.e
-    f = _force(params, x)  # constant
+    f = _known_force(params, x, dhat)  # constant (d̂ is held by the law)
     pr = ref.p
     z0 = x - jnp.concatenate([pr[0], pr[1]])
     g = R @ e * u
@@ -214,6 +239,10 @@ def _levels_closed(params, ref, x, R, w, u, u_dot):
     b = a_dot - z1 - k2 * z2
     M1 = -K[:, 3:] / m
     M2 = (-K[:, :3] - P[3:, 3:] / m - k1 * K[:, 3:]) / m
+    if dhat is not None:  # N1 = M1 + (∂_d̂g_d)L, N2 = M2 + (∂_d̂a_d)L with ∂_d̂g_d = −I, ∂_d̂a_d = −K_v/m − k1 I
+        L = jnp.diag(params.observer.gain)
+        M1 = M1 - L
+        M2 = M2 - (K[:, 3:] / m + k1 * jnp.eye(3, dtype=x.dtype)) @ L
     zero = jnp.zeros(3, dtype=x.dtype)
     return dict(gd=gd, z0=z0, z1=z1, z2=z2, b=b, M1=M1, M2=M2, n=(zero, zero, zero), eta=zero)
 
@@ -222,10 +251,22 @@ def _levels_closed(params, ref, x, R, w, u, u_dot):
 # the law
 # ----------------------------------------------------------------------------
 
-def _levels(params, ref, state, ext):
+def _levels(params, ref, state, ext, dhat=None):
     x = jnp.concatenate([state.p, state.v])
     fn = _levels_closed if params.closed_form else _levels_general
-    return fn(params, ref, x, state.R, state.w, ext.u, ext.u_dot)
+    if dhat is None:
+        return fn(params, ref, x, state.R, state.w, ext.u, ext.u_dot)
+    return fn(params, ref, x, state.R, state.w, ext.u, ext.u_dot, dhat)
+
+
+def _observer_estimate(params, state, ext):
+    """(d̂, d̂_ω) from Ext.obs, or (None, None) without an observer."""
+    obs = getattr(params, "observer", None)
+    if obs is None:
+        return None, None
+    if ext.obs is None:
+        raise ValueError("the law has an observer but Ext.obs is None: start from controller.initial_ext(t, state)")
+    return _obs.estimate(obs, params.mass, params.inertia, state.v, state.w, ext.obs)
 
 
 def lyapunov(params, lv):
@@ -243,10 +284,13 @@ def law(params, t, state, ext, ref, disturbance=None):
     params : LawParams
     t : float, s (the reference ``ref`` is already taken at t).
     state : State(p, v, R, w)
-    ext : Ext(u, u_dot), the thrust states.
+    ext : Ext(u, u_dot, obs), the thrust states (and the observer state when
+        ``params.observer`` is set).
     ref : Reference, p_d … p_d⁽⁴⁾ and h_d, ḣ_d, ḧ_d at t.
     disturbance : optional (δ (3,) N world, δ_ω (3,) N·m body), the true unknown
         force and torque, used only for the residuals r0..r3 of V̇ = −W + Σ r_i.
+        With an observer the residuals are those of the estimation errors δ − d̂,
+        δ_ω − d̂_ω, with M1, M2 standing for N1, N2 (docs/robust.md).
 
     Returns
     -------
@@ -255,7 +299,8 @@ def law(params, t, state, ext, ref, disturbance=None):
     R, w = state.R, state.w
     u, u_dot = ext.u, ext.u_dot
     e, J, Jinv = params.e, params.inertia, params.inertia_inv
-    lv = _levels(params, ref, state, ext)
+    dhat, dw_hat = _observer_estimate(params, state, ext)
+    lv = _levels(params, ref, state, ext, dhat)
     b, z2 = lv["b"], lv["z2"]
 
     # ω̇ × e u + e ü = c  (eq. 20 corrected, errata 6–8)
@@ -286,7 +331,10 @@ def law(params, t, state, ext, ref, disturbance=None):
     lam = lam_h - e @ Jnu
 
     wdot = wdot_perp + lam * e
-    torque = J @ wdot + jnp.cross(w, J @ w) - total_torque(params.torques, state.p, state.v, R, w) + nu
+    f_w = total_torque(params.torques, state.p, state.v, R, w)
+    if dw_hat is not None:
+        f_w = f_w + dw_hat  # the observer's torque estimate joins the known torque
+    torque = J @ wdot + jnp.cross(w, J @ w) - f_w + nu
 
     V, W = lyapunov(params, lv)
     if disturbance is None:
@@ -294,6 +342,8 @@ def law(params, t, state, ext, ref, disturbance=None):
         delta_w = jnp.zeros(3, dtype=w.dtype)
     else:
         delta, delta_w = disturbance
+    if dhat is not None:  # what the law's Lyapunov argument sees: the estimation errors
+        delta, delta_w = delta - dhat, delta_w - dw_hat
     n0, n1, n2 = lv["n"]
     eta = lv["eta"]
     M1, M2, z1, z0 = lv["M1"], lv["M2"], lv["z1"], lv["z0"]
@@ -304,7 +354,12 @@ def law(params, t, state, ext, ref, disturbance=None):
         -(M2.T @ z2) @ (delta + eta[2] * n2),
         u * (y @ (nu + delta_w)),
     ])
-    cmd = Command(torque=torque, thrust_ddot=u_ddot, ext_rate=Ext(u_dot, u_ddot, None))
+    obs_rate = None
+    if dhat is not None:
+        x = jnp.concatenate([state.p, state.v])
+        obs_rate = _obs.rates(params.observer, J, w, R @ e * u, _force(params, x), dhat, torque,
+                              f_w - dw_hat, dw_hat)
+    cmd = Command(torque=torque, thrust_ddot=u_ddot, ext_rate=Ext(u_dot, u_ddot, obs_rate))
     diag = Diagnostics(V=V, W=W, z0=z0, z1=z1, z2=z2, residuals=residuals,
                        heading_error=phi, V_heading=V_psi, heading_singular=singular, g_d=lv["gd"])
     return cmd, diag

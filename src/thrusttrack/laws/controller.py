@@ -13,6 +13,7 @@ from ..body import RigidBody, validate_state
 from ..errors import ParameterError
 from ..forces import check_forces, total_force
 from ..gains import gain_matrix, lyapunov_P
+from . import observer as _obs
 from .backstepping import Ext, _g_desired, law
 from .params import Heading, LawParams, Redesign
 
@@ -85,7 +86,10 @@ def _initial_ext(params, trajectory, t, state):
     ref = trajectory.reference(t)
     x = jnp.concatenate([state.p, state.v])
     gd = _g_desired(params, ref, jnp.zeros(()), x)
-    return Ext((state.R @ params.e) @ gd, jnp.zeros(()))
+    obs = None
+    if params.observer is not None:  # d̂(t0) = 0
+        obs = _obs.initial_state(params.observer, params.mass, params.inertia, state.v, state.w)
+    return Ext((state.R @ params.e) @ gd, jnp.zeros(()), obs)
 
 
 class Backstepping:
@@ -106,12 +110,14 @@ class Backstepping:
     heading_axis : (3,) body axis whose direction the heading law steers (⟂ e after
         projection); default: the body axis least aligned with e
     u_floor : float > 0, N; the law divides by max(|u|, u_floor)
+    observer : tt.Observer or None; its disturbance estimate d̂ joins the known force
+        (docs/robust.md, "Disturbance estimation"); its state is ``Ext.obs``
     """
 
     def __init__(self, body: RigidBody, trajectory, *, forces=None, torques=None,
                  kp, kd, k1, k2, Q=None, redesign: Redesign | None = None,
                  heading: Heading | None = None, rate_damping=2.0, heading_axis=None,
-                 u_floor=1e-9):
+                 u_floor=1e-9, observer=None):
         if not isinstance(body, RigidBody):
             raise ParameterError("body", "must be a tt.RigidBody", body)
         if not hasattr(trajectory, "reference"):
@@ -126,6 +132,7 @@ class Backstepping:
             raise ParameterError("redesign", "must be a tt.Redesign(eta=..., eps=...) or None", redesign)
         if heading is not None and not isinstance(heading, Heading):
             raise ParameterError("heading", "must be a tt.Heading(kphi=..., ks=...) or None", heading)
+        _obs.check_observer("observer", observer)
         m = float(body.mass)
         K = gain_matrix(kp, kd)
         P, Qm = lyapunov_P(K, m, Q)
@@ -149,7 +156,7 @@ class Backstepping:
             e=jnp.asarray(e), b=jnp.asarray(b), K=jnp.asarray(K), P=jnp.asarray(P), Q=jnp.asarray(Qm),
             k1=jnp.asarray(k1), k2=jnp.asarray(k2), forces=forces, torques=torques,
             redesign=redesign, heading=heading, rate_damping=jnp.asarray(rate_damping),
-            u_floor=jnp.asarray(u_floor), closed_form=closed,
+            u_floor=jnp.asarray(u_floor), observer=observer, closed_form=closed,
         )
 
     def with_params(self, **changes) -> "Backstepping":
@@ -161,7 +168,7 @@ class Backstepping:
         return new
 
     def initial_ext(self, t, state) -> Ext:
-        """(u, u̇) = ((Re)ᵀ g_d, 0) at (t, state)."""
+        """(u, u̇) = ((Re)ᵀ g_d, 0) at (t, state); with an observer, obs with d̂ = 0."""
         state = validate_state(state)
         return _initial_ext(self.params, self.trajectory, jnp.asarray(float(t)), state)
 
@@ -175,6 +182,7 @@ class Backstepping:
             raise ParameterError("ext", "must be the pair (u, u_dot) or an Ext", ext) from None
         u = finite_scalar("ext.u", u)
         u_dot = finite_scalar("ext.u_dot", u_dot)
+        obs = self._check_obs(ext)
         if disturbance is None:
             dist = (jnp.zeros(3), jnp.zeros(3))
         else:
@@ -184,9 +192,30 @@ class Backstepping:
                 raise ParameterError("disturbance", "must be the pair (delta (3,), delta_w (3,))", disturbance) from None
             dist = (jnp.asarray(finite_array("disturbance.delta", d, (3,))),
                     jnp.asarray(finite_array("disturbance.delta_w", dw, (3,))))
-        cmd, diag = _evaluate(self.params, self.trajectory, jnp.asarray(t), state, Ext(jnp.asarray(u), jnp.asarray(u_dot)), dist)
+        cmd, diag = _evaluate(self.params, self.trajectory, jnp.asarray(t), state, Ext(jnp.asarray(u), jnp.asarray(u_dot), obs), dist)
         d = {k: np.asarray(v) for k, v in diag._asdict().items()}
         return Evaluation(torque=np.asarray(cmd.torque), thrust_ddot=np.asarray(cmd.thrust_ddot), **d)
+
+    def _check_obs(self, ext):
+        """The observer state carried by ``ext`` (an Ext), validated; None without an observer."""
+        obs_p = self.params.observer
+        obs = ext.obs if isinstance(ext, Ext) else None
+        if obs_p is None:
+            return None
+        if obs is None:
+            raise ParameterError("ext", "the law has an observer: pass an Ext with obs (from initial_ext), not a pair", ext)
+        xi = finite_array("ext.obs.xi", obs.xi, (3,))
+        zeta = None if obs_p.torque_gain is None else finite_array("ext.obs.zeta", obs.zeta, (3,))
+        return _obs.ObserverState(jnp.asarray(xi), None if zeta is None else jnp.asarray(zeta))
+
+    def disturbance_estimate(self, state, ext):
+        """(d̂ (3,) N world, d̂_ω (3,) N·m body) of the observer at (state, ext)."""
+        if self.params.observer is None:
+            raise ParameterError("observer", "this law has no observer (Backstepping(..., observer=tt.Observer(...)))")
+        state = validate_state(state)
+        d, dw = _obs.estimate(self.params.observer, self.params.mass, self.params.inertia, state.v, state.w,
+                              self._check_obs(ext))
+        return np.asarray(d), np.asarray(dw)
 
     def guarantee(self, u_max: float | None = None) -> Guarantee:
         """α, Δ and the ultimate bound of the robust law (constant η's; u_max in N for η3)."""

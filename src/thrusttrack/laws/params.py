@@ -100,7 +100,8 @@ class LawParams:
     mass (kg), inertia / inertia_inv (body, kg·m²), e (body thrust axis, unit),
     b (body heading axis, unit, ⟂ e), K (3×6), P, Q (6×6), k1, k2 (1/s),
     forces / torques (known models), redesign, heading (or None), rate_damping (1/s),
-    u_floor (N: the law divides by max(|u|, u_floor) with u's sign).
+    u_floor (N: the law divides by max(|u|, u_floor) with u's sign), observer (a
+    ``tt.Observer`` or None: its estimate d̂ joins the known force f).
     """
 
     mass: object
@@ -119,4 +120,5 @@ class LawParams:
     heading: object
     rate_damping: object
     u_floor: object
+    observer: object = None
     closed_form: bool = True
