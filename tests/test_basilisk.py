@@ -77,6 +77,7 @@ class ConstantCommand:
         self.body = body
         self.params = {"tau": jnp.asarray(tau, dtype=float)}
         self.trajectory = tt.trajectories.Setpoint([0.0, 0.0, 0.0])
+        self.forces, self.torques = (), ()
         self.F = float(F)
 
     @staticmethod
@@ -234,6 +235,26 @@ def test_module_called_at_the_wrong_rate_raises(tb):
         sim.ExecuteSimulation()
     assert isinstance(mod.error, tt.ParameterError) and mod.error.field == "dt"
     assert "expected 100000000 ns" in str(mod.error)
+
+
+class FailsAtHalfSecond(ConstantCommand):
+    """Commands a NaN torque from t = 0.5 s on."""
+
+    @staticmethod
+    def law(params, t, state, ext, ref):
+        cmd, diag = ConstantCommand.law(params, t, state, ext, ref)
+        return cmd._replace(torque=jnp.where(t >= 0.5, jnp.nan, 1.0) * cmd.torque), diag
+
+
+@needs_bsk
+def test_nonfinite_command_stops_the_law(tb):
+    """A non-finite command is not flown: the module writes zeros from then on and the
+    result says NONFINITE at the time it happened, with the series stopping there."""
+    body = tt.RigidBody(4.0, [0.03, 0.03, 0.015], [1.0, 0.0, 0.0])
+    s0 = tt.State(np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3))
+    res = tb.simulate(FailsAtHalfSecond(body, 0.2, [0.0, 0.0, 1e-3]), s0, t_final=2.0, dt=0.01, control_rate=10.0)
+    assert res.status == tt.Status.NONFINITE and res.t_fail == pytest.approx(0.5)
+    assert res.t[-1] == pytest.approx(0.4) and np.all(np.isfinite(res.p))
 
 
 # ----------------------------------------------------------------------------

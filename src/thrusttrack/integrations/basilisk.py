@@ -472,7 +472,8 @@ def simulate(controller, state0, *, t_final, dt, control_rate=DEFAULT_CONTROL_RA
     plant : the truth (mass, inertia, limits); no forces, torques or disturbance
     limits : tt.Limits, if ``plant`` is not given
     record_every : record every k-th control sample
-    ext0 : Ext, the thrust states at t = 0 (default ``controller.initial_ext``)
+    ext0 : (u, u_dot) or Ext, the thrust states at t = 0 (default ``controller.initial_ext``;
+        an observer state always starts from ``initial_ext``, d̂ = 0)
     progress : optional callable(fraction), called after each of about 20 chunks
 
     Returns
@@ -488,6 +489,8 @@ def simulate(controller, state0, *, t_final, dt, control_rate=DEFAULT_CONTROL_RA
         ext0 = Ext(jnp.asarray(finite_scalar("ext0.u", u)), jnp.asarray(finite_scalar("ext0.u_dot", ud)))
     spec, dt = _spec(0.0, t_final, dt, control_rate, record_every)
     state0 = validate_state(state0, "state0")
+    if ext0 is not None and getattr(controller.params, "observer", None) is not None:
+        ext0 = ext0._replace(obs=controller.initial_ext(0.0, state0).obs)  # the observer starts at d̂ = 0
     check_reference(controller.trajectory, 0.0, float(t_final))
     check_step(controller.params, dt, control_rate)
     run = build(controller, state0, dt=dt, control_rate=control_rate, plant=plant, limits=limits,
