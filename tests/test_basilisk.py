@@ -397,3 +397,24 @@ def test_observer_state_is_carried(tb):
     assert rec["obs"].xi.shape == (301, 3) and rec["obs"].zeta is None
     # (a module that dropped or froze ξ would make d̂ = L(mv − ξ) wrong and the paths part)
     assert np.linalg.norm(rec["p"] - ref.p, axis=1).max() < 1e-6
+
+
+@needs_bsk
+def test_cli_run_with_the_basilisk_plant(tmp_path):
+    """`thrusttrack run nanosat --plant basilisk` writes the same outputs as the built-in plant."""
+    import contextlib
+    import io
+    import json
+
+    from thrusttrack.cli import OUTPUT_FILES, main
+
+    out = tmp_path / "b"
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        code = main(["run", "nanosat", "--plant", "basilisk", "--out", str(out), "--quiet", "--no-cache",
+                     "--set", "simulation.t_final=60"])
+    assert code == 0, err.getvalue()
+    assert sorted(p.name for p in out.iterdir()) == sorted(OUTPUT_FILES)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["plant"] == "basilisk" and summary["control_rate_hz"] == pytest.approx(10.0)
+    assert summary["final_position_error_m"] < 1e-3 and summary["V_monotone"]

@@ -1,6 +1,6 @@
 """The ``thrusttrack`` command: run scenarios, list and show them.
 
-    thrusttrack run [SCENARIO|FILE] [--out DIR] [--set key=value ...] [--quiet] [--no-cache]
+    thrusttrack run [SCENARIO|FILE] [--out DIR] [--set key=value ...] [--quiet] [--no-cache] [--plant basilisk]
     thrusttrack scenarios
     thrusttrack show SCENARIO [--set key=value ...]
     thrusttrack sweep SCENARIO [--n N] [--seed S] [--out DIR] [--replay CASE] ...
@@ -59,6 +59,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--no-cache", action="store_true", help="do not use the persistent JAX compilation cache")
     r.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
                    help=f"progress bar on stderr: auto = on a terminal, for runs of ≥ {PROGRESS_MIN_STEPS} steps")
+    r.add_argument("--plant", choices=("builtin", "basilisk"), default="builtin",
+                   help="the simulator: thrusttrack's own plant (default) or Basilisk (needs thrusttrack[basilisk]; "
+                        "sampled at simulation.control_rate, default 10 Hz)")
 
     sub.add_parser("scenarios", help="list the built-in scenarios")
 
@@ -284,19 +287,27 @@ def _run(args, out, err) -> int:
     tic = time.perf_counter()
     _configure_cache(not args.no_cache, err)
     scn = load(args.scenario, args.overrides)
-    dest = args.out if args.out else os.path.join("thrusttrack-out", scn.name)
+    basilisk = args.plant == "basilisk"
+    if basilisk:
+        try:
+            from .integrations.basilisk import run_scenario as run_in_basilisk
+        except ImportError as exc:
+            print(f"thrusttrack: error: --plant basilisk: {exc}", file=err)
+            return EXIT_BAD_INPUT
+    name = f"{scn.name}-basilisk" if basilisk else scn.name
+    dest = args.out if args.out else os.path.join("thrusttrack-out", name)
     _check_destination(dest)
     n_steps = _n_steps(scn.config)
     show = (not args.quiet and args.progress != "never"
             and (args.progress == "always" or (n_steps >= PROGRESS_MIN_STEPS and err.isatty())))
     bar = _Bar(err, show, f"{scn.name}:")
     try:
-        result = scn.simulate(progress=bar)
+        result = run_in_basilisk(scn, progress=bar) if basilisk else scn.simulate(progress=bar)
     finally:
         bar.close()
-    summary = {"scenario": scn.name, "source": scn.source, "overrides": list(scn.overrides),
+    summary = {"scenario": scn.name, "source": scn.source, "overrides": list(scn.overrides), "plant": args.plant,
                "thrusttrack_version": __version__, **result.summary()}
-    title = scn.name if result.ok else f"{scn.name}: {result.status.name}"
+    title = (f"{scn.name} (Basilisk)" if basilisk else scn.name) + ("" if result.ok else f": {result.status.name}")
     try:
         _write_outputs(dest, scn, result, summary, title)
     except OSError as exc:
