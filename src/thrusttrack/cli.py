@@ -83,6 +83,9 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--tol", type=float, default=0.01, help="converged: final position error below this, m (default 0.01)")
     w.add_argument("--out", metavar="DIR", help="the sweep's store (default ./thrusttrack-out/<scenario>-sweep-n<N>-seed<S>)")
     w.add_argument("--replay", type=int, metavar="CASE", help="run this one case alone and write its figures and data")
+    w.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the chunks on a Dask cluster: tcp://HOST:PORT of a `dask scheduler`, or local:N "
+                        "for a local cluster of N workers (needs thrusttrack[dask]); default: here, in this process")
     w.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[])
     w.add_argument("--quiet", action="store_true", help="no progress and no summary")
     w.add_argument("--no-cache", action="store_true", help="do not use the persistent JAX compilation cache")
@@ -376,7 +379,14 @@ def _sweep(args, out, err) -> int:
                 print(f"\rchunks {done}/{total}", end="", file=err, flush=True)
         state["t"], state["done"] = now, done
 
-    result = run_sweep(scn, spec, dest, progress=progress)
+    if args.scheduler is not None:
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            print("thrusttrack: error: --scheduler: sweeps on a Dask cluster need dask.distributed: "
+                  "pip install thrusttrack[dask]", file=err)
+            return EXIT_BAD_INPUT
+    result = run_sweep(scn, spec, dest, progress=progress, scheduler=args.scheduler)
     s = result.summary()
     if not args.quiet:
         print("", file=err)

@@ -309,21 +309,50 @@ def load_results(out_dir: str, spec: SweepSpec) -> SweepResult:
     return SweepResult(spec=spec, rows=rows)
 
 
-def run_sweep(scenario, spec: SweepSpec, out_dir: str, progress: Callable[[int, int], None] | None = None) -> SweepResult:
-    """Run (or resume) the sweep of ``scenario`` into ``out_dir``; returns the SweepResult."""
+def run_sweep(scenario, spec: SweepSpec, out_dir: str, progress: Callable[[int, int], None] | None = None,
+              scheduler: str | None = None) -> SweepResult:
+    """Run (or resume) the sweep of ``scenario`` into ``out_dir``; returns the SweepResult.
+
+    ``scheduler``: None runs the chunks here, one after another (Dask is not imported);
+    ``"tcp://HOST:PORT"`` or ``"local:N"`` runs them as tasks on a Dask cluster
+    (:mod:`thrusttrack.dask_sweep`). The store and the result are the same either way.
+    """
     setup = scenario.setup
+    client = cluster = None
+    if scheduler is not None:  # connect first: an unreachable scheduler leaves nothing on disk
+        from . import dask_sweep
+
+        client, cluster = dask_sweep.connect(scheduler)
+    try:
+        return _run_store(scenario, setup, spec, out_dir, progress, client)
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _run_store(scenario, setup, spec, out_dir, progress, client) -> SweepResult:
     _open_store(out_dir, _manifest(scenario, spec))
     done = _done_chunks(out_dir, spec)
     if progress is not None:
         progress(len(done), spec.n_chunks)
-    for k in range(spec.n_chunks):
-        if k in done:
-            continue
-        rows = run_chunk(setup, spec, k)
-        _atomic_write(_chunk_path(out_dir, k), lambda tmp, rows=rows: np.savez(tmp, **rows))
-        done.add(k)
-        if progress is not None:
-            progress(len(done), spec.n_chunks)
+    todo = [k for k in range(spec.n_chunks) if k not in done]
+
+    def write(k, rows):
+        _atomic_write(_chunk_path(out_dir, k), lambda tmp: np.savez(tmp, **rows))
+
+    if client is None:
+        for k in todo:
+            write(k, run_chunk(setup, spec, k))
+            done.add(k)
+            if progress is not None:
+                progress(len(done), spec.n_chunks)
+    elif todo:
+        from . import dask_sweep
+
+        dask_sweep.run_chunks(client, scenario, spec, todo, write, progress, len(done),
+                              cache_dir=dask_sweep.default_cache_dir())
     result = load_results(out_dir, spec)
     write_report(result, out_dir)
     return result
