@@ -94,8 +94,9 @@ def test_boundary_conversions_and_the_command_dict(controller):
     np.testing.assert_allclose(np.asarray(st.R), Rotation.from_quat(q).as_matrix(), atol=1e-12)   # scalar last
     traj = _circle()
     c = trp.RotorPyController(CF, bandwidth=6.0)
-    out = c.update(0.0, {"x": np.array([1.0, 0, 0]), "v": np.zeros(3), "q": np.array([0, 0, 0, 1.0]), "w": np.zeros(3)},
-                   traj.update(0.0))
+    hover = {"x": np.array([1.0, 0, 0]), "v": np.zeros(3), "q": np.array([0, 0, 0, 1.0]), "w": np.zeros(3),
+             "rotor_speeds": np.full(4, trp.hover_rotor_speed(CF))}
+    out = c.update(0.0, hover, traj.update(0.0))
     assert set(KEYS) <= set(out)
     shapes = {k: np.shape(out[k]) for k in KEYS}
     assert shapes == {"cmd_motor_speeds": (4,), "cmd_motor_thrusts": (4,), "cmd_thrust": (), "cmd_moment": (3,),
@@ -108,10 +109,11 @@ def test_boundary_conversions_and_the_command_dict(controller):
     Rd = Rotation.from_quat(out["cmd_q"]).as_matrix()
     np.testing.assert_allclose(Rd[:, 2], out["cmd_acc"] / np.linalg.norm(out["cmd_acc"]), atol=1e-12)
     with pytest.raises(tt.ParameterError, match="sample_rate"):
-        c.update(0.05, {"x": np.array([1.0, 0, 0]), "v": np.zeros(3), "q": np.array([0, 0, 0, 1.0]), "w": np.zeros(3)},
-                 traj.update(0.05))
+        c.update(0.05, hover, traj.update(0.05))
     with pytest.raises(tt.ParameterError, match="flat_output"):
-        c.update(0.0, {"x": np.zeros(3), "v": np.zeros(3), "q": np.array([0, 0, 0, 1.0]), "w": np.zeros(3)}, {"x": np.zeros(3)})
+        c.update(0.0, hover, {"x": np.zeros(3)})
+    with pytest.raises(tt.ParameterError, match="rotor_speeds"):      # the observer's applied thrust
+        c.update(0.0, {k: v for k, v in hover.items() if k != "rotor_speeds"}, traj.update(0.0))
     with pytest.raises(tt.ParameterError, match="control_abstraction"):
         trp.RotorPyController(CF, control_abstraction="cmd_vel")
 
@@ -181,7 +183,8 @@ def test_predicted_unstable_gains_diverge_in_rotorpy_at_the_predicted_rate():
 def test_the_law_is_compiled_once_and_called_through_the_pure_law(controller):
     controller.reset()
     traj = _circle()
-    s = {"x": np.array([1.0, 0, 0]), "v": np.zeros(3), "q": np.array([0, 0, 0, 1.0]), "w": np.zeros(3)}
+    s = {"x": np.array([1.0, 0, 0]), "v": np.zeros(3), "q": np.array([0, 0, 0, 1.0]), "w": np.zeros(3),
+         "rotor_speeds": np.full(4, trp.hover_rotor_speed(CF))}
     for k in range(5):
         controller.update(0.01 * k, s, traj.update(0.01 * k))
     n = trp._law_step._cache_size()

@@ -3,6 +3,7 @@
     thrusttrack run [SCENARIO|FILE] [--out DIR] [--set key=value ...] [--quiet] [--no-cache] [--plant basilisk]
     thrusttrack scenarios
     thrusttrack show SCENARIO [--set key=value ...]
+    thrusttrack compare SCENARIO [--controllers a,b,...] [--plant thrusttrack|rotorpy] [--out DIR]
     thrusttrack sweep SCENARIO [--n N] [--seed S] [--out DIR] [--replay CASE] ...
 
 Exit codes: 0 the run ended with status OK; 1 the run finished but its status is a
@@ -89,6 +90,25 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[])
     w.add_argument("--quiet", action="store_true", help="no progress and no summary")
     w.add_argument("--no-cache", action="store_true", help="do not use the persistent JAX compilation cache")
+
+    from .compare import CONTROLLERS, PLANTS
+    c = sub.add_parser("compare", help="several controllers on one scenario (same reference, start and disturbance): "
+                       "a table and overlay plots")
+    c.add_argument("scenario", nargs="?", default="quadrotor", help="a built-in name or a .toml file; default: quadrotor")
+    c.add_argument("--controllers", default=",".join(CONTROLLERS),
+                   help=f"comma-separated, from {', '.join(CONTROLLERS)} (default: all)")
+    c.add_argument("--plant", choices=PLANTS, default="thrusttrack",
+                   help="thrusttrack's own plant (default) or RotorPy's Multirotor (needs thrusttrack[rotorpy])")
+    c.add_argument("--vehicle", default="crazyflie", help="RotorPy vehicle with --plant rotorpy (default crazyflie)")
+    c.add_argument("--observer-gain", type=float, metavar="L", help="observer gain, 1/s (default 2√(kp/m))")
+    c.add_argument("--attitude-bandwidth", type=float, metavar="W",
+                   help="the baselines' attitude loop, rad/s (default 4√(kp/m))")
+    c.add_argument("--rms-from", type=float, default=0.0, metavar="T", help="RMS error over t ≥ T s (default 0)")
+    c.add_argument("--settle-tol", type=float, default=0.01, metavar="M", help="settle tolerance, m (default 0.01)")
+    c.add_argument("--out", metavar="DIR", help="output folder (default: ./thrusttrack-out/<scenario>-compare[-rotorpy])")
+    c.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[])
+    c.add_argument("--quiet", action="store_true", help="no progress and no table")
+    c.add_argument("--no-cache", action="store_true", help="do not use the persistent JAX compilation cache")
     return p
 
 
@@ -216,14 +236,15 @@ def _clean_json(x):
 # the output folder: all or nothing
 # ----------------------------------------------------------------------------
 
-def _check_destination(dest: str) -> None:
-    """Refuse a destination that is a file, or a non-empty folder that is not a previous output."""
+def _check_destination(dest: str, allowed=OUTPUT_FILES) -> None:
+    """Refuse a destination that is a file, or a non-empty folder that is not a previous output
+    (a folder holding only files named in ``allowed``)."""
     from .scenarios import ScenarioError
 
     if os.path.lexists(dest) and not os.path.isdir(dest):
         raise ScenarioError("--out", "exists and is not a folder; give a new or an output folder", dest, source="--out")
     if os.path.isdir(dest):
-        foreign = [f for f in os.listdir(dest) if f not in OUTPUT_FILES]
+        foreign = [f for f in os.listdir(dest) if f not in allowed]
         if foreign:
             raise ScenarioError("--out", f"is a folder with other files ({', '.join(sorted(foreign)[:3])}"
                                 f"{', …' if len(foreign) > 3 else ''}); thrusttrack replaces only an empty folder "
@@ -234,13 +255,7 @@ def _write_outputs(dest: str, scn, result, summary: dict, title: str) -> None:
     """Write everything into a temporary folder next to ``dest``, then rename it into place."""
     import matplotlib.pyplot as plt
 
-    dest = os.path.abspath(dest)
-    parent = os.path.dirname(dest)
-    made_parent = not os.path.isdir(parent)
-    os.makedirs(parent, exist_ok=True)
-    tmp = tempfile.mkdtemp(prefix=f".{os.path.basename(dest)}.tmp-", dir=parent)
-    old = None
-    try:
+    def fill(tmp):
         figs = result.plot(tmp, title=title)
         for fig in figs.values():
             plt.close(fig)
@@ -251,6 +266,21 @@ def _write_outputs(dest: str, scn, result, summary: dict, title: str) -> None:
             fh.write("\n")
         with open(os.path.join(tmp, "scenario.toml"), "w", encoding="utf-8") as fh:
             fh.write(scn.to_toml())
+
+    _atomic_folder(dest, fill)
+
+
+def _atomic_folder(dest: str, fill) -> None:
+    """``fill(tmp)`` writes into a temporary folder next to ``dest``, which then replaces ``dest``
+    in one rename (all or nothing; a previous ``dest`` is removed only after the rename)."""
+    dest = os.path.abspath(dest)
+    parent = os.path.dirname(dest)
+    made_parent = not os.path.isdir(parent)
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=f".{os.path.basename(dest)}.tmp-", dir=parent)
+    old = None
+    try:
+        fill(tmp)
         if os.path.isdir(dest):
             old = tempfile.mkdtemp(prefix=f".{os.path.basename(dest)}.old-", dir=parent)
             os.rmdir(old)
@@ -400,6 +430,41 @@ def _sweep(args, out, err) -> int:
     return EXIT_OK if s["nonfinite_count"] == 0 else EXIT_FAILED_RUN
 
 
+def _compare(args, out, err) -> int:
+    from .compare import FILES, compare
+    from .scenarios import load
+
+    tic = time.perf_counter()
+    _configure_cache(not args.no_cache, err)
+    scn = load(args.scenario, args.overrides)
+    dest = args.out or os.path.join("thrusttrack-out", f"{scn.name}-compare" + ("-rotorpy" if args.plant == "rotorpy" else ""))
+    _check_destination(dest, FILES)
+
+    def progress(name, i, n):
+        if not args.quiet and err.isatty():
+            print(f"\rcompare: {name} ({i + 1}/{n}) …{' ' * 20}", end="", file=err, flush=True)
+
+    cmp = compare(scn, args.controllers.split(","), plant=args.plant, observer_gain=args.observer_gain,
+                  attitude_bandwidth=args.attitude_bandwidth, vehicle=args.vehicle, settle_tol=args.settle_tol,
+                  rms_from=args.rms_from, progress=progress)
+    if not args.quiet and err.isatty():
+        print("", file=err)
+    try:
+        _atomic_folder(dest, lambda tmp: cmp.write(tmp, scn.to_toml()))
+    except OSError as exc:
+        print(f"thrusttrack: error: cannot write the outputs to {dest}: {exc}", file=err)
+        return EXIT_OUTPUT
+    if not args.quiet:
+        print(cmp.table(), file=out)
+        print(f"time {time.perf_counter() - tic:.1f} s; outputs {dest}{os.sep}  ({', '.join(FILES)})", file=out)
+    failed = [r for r in cmp.runs if not r.result.ok]
+    if failed:
+        print("thrusttrack: compare: " + "; ".join(f"{r.name} failed: {r.result.status.name}" for r in failed)
+              + f"; outputs written to {dest}", file=err)
+        return EXIT_FAILED_RUN
+    return EXIT_OK
+
+
 def main(argv=None) -> int:
     """Entry point of ``thrusttrack``; returns the exit code."""
     out, err = sys.stdout, sys.stderr
@@ -413,8 +478,9 @@ def main(argv=None) -> int:
         try:
             args = _parser().parse_args(argv)
             if args.command is None:
-                raise _UsageError("choose a command: run, scenarios, show or sweep (see `thrusttrack --help`)")
-            return {"run": _run, "scenarios": _scenarios, "show": _show, "sweep": _sweep}[args.command](args, out, err)
+                raise _UsageError("choose a command: run, scenarios, show or sweep, or compare (see `thrusttrack --help`)")
+            return {"run": _run, "scenarios": _scenarios, "show": _show, "sweep": _sweep,
+                    "compare": _compare}[args.command](args, out, err)
         except _UsageError as exc:
             print(f"thrusttrack: error: {exc}", file=err)
             return EXIT_BAD_INPUT

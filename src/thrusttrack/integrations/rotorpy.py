@@ -46,7 +46,7 @@ from ..trajectories.base import Reference, Trajectory
 
 __all__ = ["RotorPyController", "RotorPyTrajectory", "from_rotorpy", "hold_after_end", "body_from_quad_params",
            "known_forces", "known_torques", "hover_rotor_speed", "state_from_rotorpy", "reference_from_flat", "GRAVITY",
-           "PiecewisePolynomial"]
+           "PiecewisePolynomial", "initial_state", "result_from_rotorpy", "fly", "allocation", "vehicle_params"]
 
 GRAVITY = 9.81  # RotorPy's Multirotor.g, m/s²
 ABSTRACTIONS = ("cmd_motor_speeds", "cmd_motor_thrusts", "cmd_ctbm")
@@ -73,6 +73,16 @@ def _check_quad_params(qp) -> dict:
     if not lo < hi:
         raise ParameterError("quad_params['rotor_speed_min']", f"must be < rotor_speed_max = {hi:g} rad/s", lo)
     return qp
+
+
+def vehicle_params(name: str) -> dict:
+    """RotorPy's parameter dict of a named vehicle: "crazyflie", "crazyfliebrushless", "hummingbird"."""
+    import importlib
+
+    names = ("crazyflie", "crazyfliebrushless", "hummingbird")
+    if name not in names:
+        raise ParameterError("vehicle", f"must be one of {', '.join(names)} (RotorPy's vehicles)", name)
+    return importlib.import_module(f"rotorpy.vehicles.{name}_params").quad_params
 
 
 def body_from_quad_params(quad_params) -> RigidBody:
@@ -251,6 +261,51 @@ def _law_step(law_fn, params, t, x, v, q, w, ext, P, Y):
     return cmd.torque, cmd.thrust_ddot, cmd.ext_rate.obs, diag.g_d, R, Rd
 
 
+def mix(TM_to_f, T, tau, f_lo, f_hi):
+    """Rotor thrusts for (T, τ) within [f_lo, f_hi], the attitude first.
+
+    If TM_to_f·(T, τ) fits, it is returned. Otherwise the collective thrust is moved as
+    little as possible to make the torque fit; if no thrust can, the yaw torque and then
+    the roll/pitch torques are scaled down (bisection) until one can. Returns (rotor
+    thrusts (n,), the (T, τ) they produce, whether anything was changed).
+    """
+    a = TM_to_f[:, 0]
+
+    def interval(tq):
+        g = TM_to_f[:, 1:] @ tq
+        return np.max((f_lo - g) / a), np.min((f_hi - g) / a)
+
+    f = TM_to_f @ np.concatenate([[T], tau])
+    if np.all(f >= f_lo) and np.all(f <= f_hi):
+        return f, (T, tau), False
+    lo, hi = interval(tau)
+    tq = np.asarray(tau, dtype=float).copy()
+    if lo > hi:
+        for axes in ((2,), (0, 1)):                   # shed yaw first, then roll and pitch together
+            base = tq.copy()
+            base[list(axes)] = 0.0
+            lo0, hi0 = interval(base)
+            if lo0 > hi0:
+                tq = base
+                continue
+            s_ok, s_bad = 0.0, 1.0
+            for _ in range(30):
+                sm = 0.5 * (s_ok + s_bad)
+                trial = base.copy()
+                trial[list(axes)] = sm * tq[list(axes)]
+                l_, h_ = interval(trial)
+                if l_ <= h_:
+                    s_ok = sm
+                else:
+                    s_bad = sm
+            tq[list(axes)] = s_ok * tq[list(axes)]
+            break
+        lo, hi = interval(tq)
+    T2 = float(np.clip(T, lo, hi))
+    f = np.clip(TM_to_f @ np.concatenate([[T2], tq]), f_lo, f_hi)
+    return f, (T2, tq), True
+
+
 @dataclasses.dataclass
 class Stats:
     """Counters of a flight: calls, and calls at which a rotor command was clipped to its range."""
@@ -305,8 +360,12 @@ class RotorPyController:
 
     def __init__(self, quad_params, *, controller=None, bandwidth=None, damping=0.8, level_ratio=2.0,
                  observer=True, observer_ratio=2.0, rotor_drag=True, lag_compensation=True, heading=None,
-                 sample_rate=100.0, hold_after=None, control_abstraction="cmd_motor_speeds", min_damping=0.6):
+                 sample_rate=100.0, hold_after=None, control_abstraction="cmd_motor_speeds", min_damping=0.6,
+                 thrust_feedback=True, bandwidth_fraction=0.6):
         qp = _check_quad_params(quad_params)
+        if not isinstance(thrust_feedback, bool):
+            raise ParameterError("thrust_feedback", "must be True or False", thrust_feedback)
+        self.thrust_feedback = thrust_feedback
         if control_abstraction not in ABSTRACTIONS:
             raise ParameterError("control_abstraction", f"must be one of {', '.join(ABSTRACTIONS)}", control_abstraction)
         if not isinstance(lag_compensation, bool):
@@ -319,7 +378,9 @@ class RotorPyController:
         self.lag_compensation = lag_compensation and self.tau_m > 0
         self.k_eta = float(qp["k_eta"])
         self.speed_range = (float(qp["rotor_speed_min"]), float(qp["rotor_speed_max"]))
+        self.f_range = (self.k_eta * self.speed_range[0] ** 2, self.k_eta * self.speed_range[1] ** 2)
         self.f_to_TM, self.TM_to_f = allocation(qp)
+        self.thrust_range = tuple(float(x) * self.f_to_TM[0].sum() for x in self.f_range)
         lag = self.tau_m if self.tau_m > 0 else None
         self.design = None
         if controller is None:
@@ -333,8 +394,13 @@ class RotorPyController:
                       lag_compensation=self.lag_compensation and lag is not None, level_ratio=ratio,
                       heading=heading)
             if bandwidth is None:
-                self.design = gains.fastest(body.mass, None, min_damping=min_damping,
-                                            observer_ratio=obs_ratio, **kw)
+                frac = finite_scalar("bandwidth_fraction", bandwidth_fraction, positive=True)
+                if not frac <= 1.0:
+                    raise ParameterError("bandwidth_fraction", "must be in (0, 1]", bandwidth_fraction)
+                top = gains.fastest(body.mass, None, min_damping=min_damping, observer_ratio=obs_ratio, **kw)
+                w = frac * top.bandwidth
+                self.design = gains.design(body.mass, None, bandwidth=w, min_damping=min_damping,
+                                           observer_gain=None if obs_ratio is None else obs_ratio * w, warn=False, **kw)
             else:
                 w = finite_scalar("bandwidth", bandwidth, positive=True)
                 self.design = gains.design(body.mass, None, bandwidth=w, min_damping=min_damping,
@@ -366,8 +432,10 @@ class RotorPyController:
         self._held = None         # (ü, observer rate) held since t_prev
         self._tau_prev = None
         self.stats = Stats()
+        self._T_meas_prev = None
+        self._thrust_dir = None
 
-    def _advance(self, t: float) -> None:
+    def _advance(self, t: float, dxi=None) -> None:
         """Integrate (u, u̇) exactly and the observer with its held rate from t_prev to t."""
         dt = t - self.t_prev
         if abs(dt - self.h) > 1e-6 * self.h and dt > 0:
@@ -379,7 +447,15 @@ class RotorPyController:
         obs = self.ext.obs
         if obs is not None:
             obs = jax.tree.map(lambda a, r: np.asarray(a) + dt * np.asarray(r), obs, obs_rate)
-        self.ext = Ext(np.asarray(u + ud * dt + 0.5 * udd * dt * dt), np.asarray(ud + udd * dt), obs)
+            if dxi is not None:   # the observer's input is the thrust the rotors produced, not the law's u
+                obs = obs._replace(xi=obs.xi + dt * dxi)
+        u1, ud1 = u + ud * dt + 0.5 * udd * dt * dt, ud + udd * dt
+        lo, hi = self.thrust_range           # anti-windup: u stays within what the rotors can give
+        if u1 >= hi:
+            u1, ud1 = hi, min(ud1, 0.0)
+        elif u1 <= lo:
+            u1, ud1 = lo, max(ud1, 0.0)
+        self.ext = Ext(np.asarray(u1), np.asarray(ud1), obs)
 
     def _start(self, t, s, P, Y) -> None:
         st = State(jnp.asarray(s[0]), jnp.asarray(s[1]), jnp.asarray(so3.from_quaternion(s[2], order="xyzw")),
@@ -400,11 +476,24 @@ class RotorPyController:
              _vec(state, "w", "state"))
         hold = self.hold_after is not None and t > self.hold_after
         P, Y = _flat_arrays(flat_output, hold)
+        T_meas = None
+        if self.thrust_feedback:
+            if "rotor_speeds" not in state:
+                raise ParameterError("state['rotor_speeds']", "is missing: the observer uses the measured rotor speeds; "
+                                     "build the controller with thrust_feedback=False to use the commanded thrust")
+            T_meas = float(self.f_to_TM[0] @ (self.k_eta * _vec(state, "rotor_speeds", "state", (self.f_to_TM.shape[0],)) ** 2))
         if self.t_prev is None or t < self.t_prev:
             self.reset()
             self._start(t, s, P, Y)
         else:
-            self._advance(t)
+            dxi = None
+            if T_meas is not None and self.ext.obs is not None:
+                # the observer's input is the thrust the rotors produced over the period (trapezoid of the
+                # measured rotor speeds), not the law's u: ξ̇ gets n_k (T̄ − u_k), n_k = R_k e
+                n_k, u_k = self._thrust_dir
+                dxi = n_k * (0.5 * (self._T_meas_prev + T_meas) - u_k)
+            self._advance(t, dxi)
+        self._T_meas_prev = T_meas
         tau, udd, obs_rate, gd, R, Rd = _law_step(self.controller.law, self.controller.params, jnp.asarray(t),
                                                   *map(jnp.asarray, s), jax.tree.map(jnp.asarray, self.ext),
                                                   jnp.asarray(P), jnp.asarray(Y))
@@ -414,19 +503,18 @@ class RotorPyController:
         h, u, ud = self.h, float(self.ext.u), float(self.ext.u_dot)
         T = u + 0.5 * h * ud + 0.125 * h * h * udd           # u at mid-period: the held thrust
         Tdot = ud + 0.5 * h * udd
-        f = self.TM_to_f @ np.concatenate([[T], tau])
+        Tc, tauc = T, tau
         if self.lag_compensation:
             tau_dot = np.zeros(3) if self._tau_prev is None else (tau - self._tau_prev) / h
-            f = f + self.tau_m * (self.TM_to_f @ np.concatenate([[Tdot], tau_dot]))
-        speed = np.sqrt(np.maximum(f, 0.0) / self.k_eta)
-        lo, hi = self.speed_range
-        clipped = bool(np.any(speed < lo) or np.any(speed > hi) or np.any(f < 0))
-        speed = np.clip(speed, lo, hi)
+            Tc, tauc = T + self.tau_m * Tdot, tau + self.tau_m * tau_dot
+        f, _, clipped = mix(self.TM_to_f, Tc, tauc, *self.f_range)
+        speed = np.clip(np.sqrt(np.maximum(f, 0.0) / self.k_eta), *self.speed_range)
         thrusts = self.k_eta * speed**2
         wrench = self.f_to_TM @ thrusts
         self.stats.calls += 1
         self.stats.saturated += int(clipped)
         self._held = (udd, None if obs_rate is None else jax.tree.map(np.asarray, obs_rate))
+        self._thrust_dir = (np.asarray(R) @ np.asarray(self.controller.params.e), u)
         self._tau_prev = tau
         self.t_prev = t
         w = s[3]
@@ -576,3 +664,74 @@ def from_rotorpy(trajectory, *, hold_after_end: bool = True):
         return Setpoint(np.asarray(trajectory.x0, dtype=float))
     raise ParameterError("trajectory", "from_rotorpy supports RotorPy's MinSnap, ThreeDCircularTraj and HoverTraj; "
                          f"got {type(trajectory).__name__} (wrap its flat outputs in a thrusttrack FromFunction instead)")
+
+
+# ----------------------------------------------------------------------------
+# flights and their records
+# ----------------------------------------------------------------------------
+
+def initial_state(state: State, quad_params) -> dict:
+    """A thrusttrack State as RotorPy's initial-state dict (rotors at the hover speed, no wind)."""
+    R = np.asarray(state.R, dtype=float)
+    return {"x": np.asarray(state.p, dtype=float).copy(), "v": np.asarray(state.v, dtype=float).copy(),
+            "q": so3.to_quaternion(R, order="xyzw"), "w": np.asarray(state.w, dtype=float).copy(),
+            "wind": np.zeros(3), "rotor_speeds": np.full(int(quad_params["num_rotors"]), hover_rotor_speed(quad_params))}
+
+
+def result_from_rotorpy(res: dict, quad_params, *, controller=None):
+    """RotorPy's ``Environment.run`` result as a thrusttrack SimResult.
+
+    thrust, torque: the wrench of the actual rotor speeds (N, N·m), from RotorPy's own
+    allocation; u: the commanded collective thrust; torque_cmd: the commanded moment.
+    V, W, u_dot, thrust_ddot are not defined by a RotorPy flight (zeros); delta: zeros
+    (RotorPy's wind acts through its aerodynamics). ``meta['rotor_saturation']``: the
+    fraction of steps with a commanded rotor speed at or beyond its range.
+    """
+    from ..errors import Status
+    from ..result import SimResult
+
+    qp = _check_quad_params(quad_params)
+    f_to_TM, _ = allocation(qp)
+    st, ctl, flat = res["state"], res["control"], res["flat"]
+    t = np.asarray(res["time"], dtype=float)
+    n = t.shape[0]
+    R = np.stack([np.asarray(so3.from_quaternion(q, order="xyzw")) for q in np.asarray(st["q"])])
+    wrench = (f_to_TM @ (float(qp["k_eta"]) * np.asarray(st["rotor_speeds"]) ** 2).T).T
+    cmd = np.asarray(ctl["cmd_motor_speeds"], dtype=float)
+    lo, hi = float(qp["rotor_speed_min"]), float(qp["rotor_speed_max"])
+    sat = float(np.mean(np.any((cmd >= hi * (1 - 1e-12)) | (cmd <= lo + 1e-9 * hi), axis=1)))
+    yaw = np.asarray(flat["yaw"], dtype=float).reshape(n)
+    bw = R[:, :, 0]
+    heading_error = np.angle(np.exp(1j * (np.arctan2(bw[:, 1], bw[:, 0]) - yaw)))
+    z = np.zeros(n)
+    recs = dict(t=t, p=np.asarray(st["x"]), v=np.asarray(st["v"]), R=R, w=np.asarray(st["w"]),
+                u=np.asarray(ctl["cmd_thrust"], dtype=float).reshape(n), u_dot=z, thrust=wrench[:, 0],
+                torque=wrench[:, 1:], torque_cmd=np.asarray(ctl["cmd_moment"], dtype=float).reshape(n, 3),
+                thrust_ddot=z, V=z, W=z, heading_error=heading_error, V_heading=0.5 * heading_error**2,
+                p_d=np.asarray(flat["x"]), v_d=np.asarray(flat["x_dot"]), delta=np.zeros((n, 3)), delta_w=np.zeros((n, 3)))
+    exit_status = res.get("exit")
+    alive = bool(np.all(np.isfinite(recs["p"]))) and (exit_status is None or "Failure" not in str(exit_status.value))
+    out = SimResult.from_records(recs, alive=True, t_fail=float("nan"), dt=float(t[1] - t[0]) if n > 1 else 0.0,
+                                 control_rate=1.0 / float(t[1] - t[0]) if n > 1 else None,
+                                 meta={"thrust_axis": [0.0, 0.0, 1.0], "plant": "rotorpy", "rotor_saturation": sat,
+                                       "rotorpy_exit": None if exit_status is None else str(exit_status.value)})
+    if not alive:
+        out = dataclasses.replace(out, status=Status.NONFINITE, t_fail=float(t[-1]))
+    return out
+
+
+def fly(controller, trajectory, state0: State, quad_params, *, t_final, sample_rate=100.0, wind=None):
+    """Fly ``controller`` (RotorPy's interface) along ``trajectory`` (RotorPy's interface) in RotorPy's
+    Multirotor from ``state0``, for ``t_final`` s at ``sample_rate`` Hz; returns (SimResult, RotorPy's result)."""
+    from rotorpy.environments import Environment
+    from rotorpy.vehicles.multirotor import Multirotor
+    from rotorpy.wind.default_winds import NoWind
+
+    mode = getattr(controller, "control_abstraction", "cmd_motor_speeds")
+    veh = Multirotor(quad_params, initial_state=initial_state(state0, quad_params), control_abstraction=mode)
+    env = Environment(vehicle=veh, controller=controller, trajectory=trajectory, wind_profile=wind or NoWind(),
+                      sim_rate=float(sample_rate))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # RotorPy's plotter imports are noisy; nothing is plotted
+        res = env.run(t_final=float(t_final), terminate=False)
+    return result_from_rotorpy(res, quad_params, controller=controller), res
