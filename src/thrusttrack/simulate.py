@@ -9,7 +9,19 @@
   (u, u̇) integrate the held ü exactly (RK4 is exact on the quadratic).
 
 The whole run is one ``jax.lax.scan``. :func:`run` is the pure core that
-:func:`simulate` jits and :func:`simulate_batch` ``vmap``s.
+:func:`simulate` jits and :func:`thrusttrack.batch.simulate_batch` ``vmap``s.
+
+What the loop does not do again (docs/benchmarks.md, "profile"):
+
+* a record is taken from the first RK stage of the step that starts at the record
+  time (the law is evaluated there anyway), not by a fifth evaluation;
+* the reference is evaluated once per distinct stage time (t, t + dt/2, t + dt), the
+  one at t + dt is carried into the next step, and each is materialised
+  (``optimization_barrier``) so that XLA cannot re-evaluate its sines inside the
+  law's wide, batched fusions;
+* the plant uses J⁻¹ computed once per run instead of a 3×3 solve per stage;
+* with ``RunSpec(records=False, summary=True)`` nothing with a time axis is kept:
+  the summary (errors, thrust, V monotone, settle time) is accumulated in the carry.
 """
 
 from __future__ import annotations
@@ -26,11 +38,12 @@ from ._validate import finite_scalar
 from .body import State, validate_state
 from .checks import check_reference, check_step
 from .errors import ParameterError, Status
+from .forces import total_force, total_torque
 from .laws.backstepping import Ext
-from .plant import Plant, apply_limits, disturbance_at, plant_derivative
+from .plant import Plant, apply_limits, disturbance_at
 from .result import SimResult
 
-__all__ = ["simulate", "run", "default_plant", "RunSpec"]
+__all__ = ["simulate", "run", "default_plant", "RunSpec", "compiled_run", "SUMMARY_FIELDS"]
 
 
 class RunSpec(NamedTuple):
@@ -39,6 +52,19 @@ class RunSpec(NamedTuple):
     n_records: int       # number of recorded intervals
     record_every: int    # steps (continuous) or control samples (sampled) per record
     n_sub: int           # plant substeps per control sample (0: continuous mode)
+    records: bool = True   # keep the time series (leading axis: n_records + 1)
+    summary: bool = False  # accumulate the summary of the recorded samples in the carry
+    unroll: int = 1        # lax.scan unroll of the loop over steps
+    fold_stages: bool = False  # RK4 stages 2–4 as a loop: less to compile, a little slower
+
+
+# The summary accumulated by ``run`` when ``spec.summary``; each entry is computed over
+# the record times (every record_every-th step and t_end) up to a failure, exactly as
+# SimResult.summary() computes it from the recorded series (tests/test_batch.py).
+SUMMARY_FIELDS = ("status", "t_fail", "final_position_error_m", "rms_position_error_m",
+                  "max_position_error_m", "settle_time_s", "peak_thrust_N", "min_thrust_N",
+                  "peak_torque_Nm", "V_initial", "V_final", "V_monotone", "V_max_rise",
+                  "final_heading_error_rad")
 
 
 def default_plant(controller, disturbance=None, limits=None) -> Plant:
@@ -58,23 +84,41 @@ def _project_ext(limits, ext: Ext) -> Ext:
     return ext._replace(u=u, u_dot=ud)
 
 
-def _rhs(plant, state, ext, t, cmd):
+def _plant_rhs(plant, J_inv, state: State, thrust, torque, delta, delta_w) -> State:
+    """``plant.plant_derivative`` with J⁻¹ given (computed once per run, not solved per stage).
+
+    The same equations (2)–(4); tests/test_batch.py checks it against plant_derivative.
+    """
+    body = plant.body
+    m, J, e = body.mass, body.inertia, body.thrust_axis
+    f = total_force(plant.forces, state.p, state.v, m)
+    acc = (state.R @ e * thrust + f + delta) / m
+    fw = total_torque(plant.torques, state.p, state.v, state.R, state.w)
+    w = state.w
+    wdot = J_inv @ (jnp.cross(J @ w, w) + torque + fw + delta_w)
+    return State(state.v, acc, state.R @ so3.hat(w), wdot)
+
+
+def _plant_stage(plant, J_inv, t, X, cmd):
+    """(Ẋ, applied inputs and disturbance) for the command ``cmd`` at (t, X)."""
+    state, ext = X
     thrust, tau = apply_limits(plant.limits, ext.u, cmd.torque)
-    ds = plant_derivative(plant, t, state, thrust, tau)
-    return ds, Ext(ext.u_dot, cmd.thrust_ddot, cmd.ext_rate.obs)
+    delta, delta_w = disturbance_at(plant, t, state)
+    ds = _plant_rhs(plant, J_inv, state, thrust, tau, delta, delta_w)
+    return (ds, Ext(ext.u_dot, cmd.thrust_ddot, cmd.ext_rate.obs)), (thrust, tau, delta, delta_w)
+
+
+def _reference(traj, t):
+    """The reference at t, materialised once (XLA may not recompute it inside consumers)."""
+    return jax.lax.optimization_barrier(traj.reference(t))
 
 
 def _axpy(a, dx, x):
     return jax.tree.map(lambda xi, di: xi + a * di, x, dx)
 
 
-def _rk4(f, t, X, dt):
-    k1, out = f(t, X)
-    k2, _ = f(t + 0.5 * dt, _axpy(0.5 * dt, k1, X))
-    k3, _ = f(t + 0.5 * dt, _axpy(0.5 * dt, k2, X))
-    k4, _ = f(t + dt, _axpy(dt, k3, X))
-    Xn = jax.tree.map(lambda x, a, b, c, d: x + dt / 6.0 * (a + 2.0 * b + 2.0 * c + d), X, k1, k2, k3, k4)
-    return Xn, out
+def _rk4_combine(X, dt, k1, k2, k3, k4):
+    return jax.tree.map(lambda x, a, b, c, d: x + dt / 6.0 * (a + 2.0 * b + 2.0 * c + d), X, k1, k2, k3, k4)
 
 
 def _finish_step(plant, X, Xn):
@@ -86,94 +130,176 @@ def _finish_step(plant, X, Xn):
     return jax.tree.map(lambda a, b: jnp.where(ok, a, b), Xn, X), ok
 
 
-def _record(law_fn, params, traj, plant, t, X):
-    """Everything stored at one record time (the law evaluated at (t, X))."""
+def _record_dict(t, X, ref, cmd, diag, applied):
+    """Everything stored at one record time, from the law's evaluation at (t, X)."""
     state, ext = X
-    ref = traj.reference(t)
-    cmd, diag = law_fn(params, t, state, ext, ref)
-    thrust, tau = apply_limits(plant.limits, ext.u, cmd.torque)
-    delta, delta_w = disturbance_at(plant, t, state)
+    thrust, tau, delta, delta_w = applied
     return dict(t=t, p=state.p, v=state.v, R=state.R, w=state.w, u=ext.u, u_dot=ext.u_dot,
                 thrust=thrust, torque=tau, torque_cmd=cmd.torque, thrust_ddot=cmd.thrust_ddot,
                 V=diag.V, W=diag.W, heading_error=diag.heading_error, V_heading=diag.V_heading,
                 p_d=ref.p[0], v_d=ref.p[1], delta=delta, delta_w=delta_w,
-                **({} if ext.obs is None else {"obs": ext.obs})), cmd
+                **({} if ext.obs is None else {"obs": ext.obs}))
 
 
-def run(law_fn, params, traj, plant, state0: State, ext0: Ext, t0, dt, spec: RunSpec):
-    """Pure closed-loop run; returns (records dict with a leading time axis, alive, t_fail).
+# -- the summary, accumulated record by record --------------------------------------
 
-    ``law_fn`` and ``spec`` are static; everything else may be traced or batched.
+def _summary_init(dtype=jnp.float64):
+    z = jnp.zeros((), dtype)
+    return dict(n=jnp.zeros((), jnp.int32), err2=z, err_max=z, err_last=z,
+                u_min=jnp.asarray(jnp.inf, dtype), thrust_peak=z, torque_peak=jnp.zeros(3, dtype),
+                V0=z, V_prev=z, rise=jnp.asarray(-jnp.inf, dtype),
+                last_above=jnp.asarray(-1, jnp.int32), heading_last=z)
+
+
+def _summary_update(acc, rec, keep, settle_tol):
+    """Fold one record into the accumulator (a no-op unless ``keep``: alive at that time)."""
+    err = jnp.sqrt(jnp.sum((rec["p"] - rec["p_d"]) ** 2))
+    V = rec["V"]
+    first = acc["n"] == 0
+    V0 = jnp.where(first, V, acc["V0"])
+    # SimResult.summary: monotone_violation(V, rtol=1e-9, atol=1e-12·V0)
+    rise = V - acc["V_prev"] - 1e-9 * jnp.abs(acc["V_prev"]) - 1e-12 * V0
+    new = dict(n=acc["n"] + 1, err2=acc["err2"] + err * err, err_max=jnp.maximum(acc["err_max"], err),
+               err_last=err, u_min=jnp.minimum(acc["u_min"], rec["u"]),
+               thrust_peak=jnp.maximum(acc["thrust_peak"], jnp.abs(rec["thrust"])),
+               torque_peak=jnp.maximum(acc["torque_peak"], jnp.abs(rec["torque"])),
+               V0=V0, V_prev=V, rise=jnp.where(first, acc["rise"], jnp.maximum(acc["rise"], rise)),
+               last_above=jnp.where(err >= settle_tol, acc["n"], acc["last_above"]),
+               heading_last=jnp.abs(rec["heading_error"]))
+    return jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, acc)
+
+
+def _summary_final(acc, alive, t_fail, t0, record_dt):
+    n = acc["n"]
+    settle = jnp.where(acc["last_above"] < 0, t0,
+                       jnp.where(acc["last_above"] == n - 1, jnp.nan, t0 + (acc["last_above"] + 1) * record_dt))
+    status = jnp.where(~alive, int(Status.NONFINITE),
+                       jnp.where(acc["u_min"] < 0.0, int(Status.THRUST_REVERSED), int(Status.OK)))
+    return dict(status=status.astype(jnp.int32), t_fail=jnp.where(alive, jnp.nan, t_fail),
+                final_position_error_m=acc["err_last"], rms_position_error_m=jnp.sqrt(acc["err2"] / n),
+                max_position_error_m=acc["err_max"], settle_time_s=settle,
+                peak_thrust_N=acc["thrust_peak"], min_thrust_N=acc["u_min"], peak_torque_Nm=acc["torque_peak"],
+                V_initial=acc["V0"], V_final=acc["V_prev"], V_monotone=acc["rise"] <= 0.0,
+                V_max_rise=jnp.maximum(acc["rise"], 0.0), final_heading_error_rad=acc["heading_last"])
+
+
+# -- the run ------------------------------------------------------------------------
+
+def run(law_fn, params, traj, plant, state0: State, ext0: Ext, t0, dt, spec: RunSpec, settle_tol=0.01):
+    """Pure closed-loop run; returns (records, alive, t_fail).
+
+    ``records`` is the dict of series with a leading time axis (n_records + 1) when
+    ``spec.records``, plus the entry ``"summary"`` (the dict of SUMMARY_FIELDS, no time
+    axis) when ``spec.summary``. ``law_fn`` and ``spec`` are static; everything else may
+    be traced or batched (``settle_tol``, m, only enters the summary).
     """
     t0 = jnp.asarray(t0, dtype=jnp.float64)
     dt = jnp.asarray(dt, dtype=jnp.float64)
     X0 = (state0, _project_ext(plant.limits, ext0))
     sampled = spec.n_sub > 0
     steps_per_record = spec.record_every * (spec.n_sub if sampled else 1)
+    J_inv = jnp.linalg.inv(plant.body.inertia)
 
-    def closed(t, X):
+    def stage(t, X, ref):
         state, ext = X
-        ref = traj.reference(t)
-        cmd, _ = law_fn(params, t, state, ext, ref)
-        return _rhs(plant, state, ext, t, cmd), None
+        cmd, diag = law_fn(params, t, state, ext, ref)
+        dX, applied = _plant_stage(plant, J_inv, t, X, cmd)
+        return dX, (cmd, diag, applied)
 
-    def held(cmd):
-        def f(t, X):
-            state, ext = X
-            return _rhs(plant, state, ext, t, cmd), None
-        return f
-
-    def step_continuous(carry, k):
-        X, alive, t_fail = carry
-        t = t0 + k * dt
-        Xn, _ = _rk4(closed, t, X, dt)
-        Xn, ok = _finish_step(plant, X, Xn)
+    def advance(X, alive, t_fail, Xn, ok, t):
         alive_n = alive & ok
         t_fail = jnp.where(alive & ~ok, t, t_fail)
-        Xn = jax.tree.map(lambda a, b: jnp.where(alive_n, a, b), Xn, X)
-        return (Xn, alive_n, t_fail)
+        return jax.tree.map(lambda a, b: jnp.where(alive_n, a, b), Xn, X), alive_n, t_fail
 
-    def sample_period(carry, j, cmd):
-        """Hold ``cmd`` over n_sub plant steps starting at sample index j."""
-        f = held(cmd)
+    def step(carry, k):
+        """One RK4 step from t_k = t0 + k dt; returns the record of (t_k, X_k)."""
+        X, alive, t_fail, ref0 = carry
+        t = t0 + k * dt
+        t_h = t + 0.5 * dt
+        t_n = t0 + (k + 1) * dt
+        ref_h, ref_n = _reference(traj, t_h), _reference(traj, t_n)
+        k1, (cmd, diag, applied) = stage(t, X, ref0)
+        if spec.fold_stages:
+            # stages 2–4 in a loop of 3: the law appears once more in the program, not
+            # three times (compile time), for a few selects per stage (run time)
+            def later(i, c):
+                k_prev, acc = c
+                last = i == 3
+                ti = jnp.where(last, t_n, t_h)
+                ref_i = jax.tree.map(lambda h, n: jnp.where(last, n, h), ref_h, ref_n)
+                ki, _ = stage(ti, _axpy(jnp.where(last, 1.0, 0.5) * dt, k_prev, X), ref_i)
+                return ki, jax.tree.map(lambda a, d: a + jnp.where(last, 1.0, 2.0) * d, acc, ki)
 
-        def sub(i, c):
-            X, alive, t_fail = c
-            t = t0 + (j * spec.n_sub + i) * dt
-            Xn, _ = _rk4(f, t, X, dt)
-            Xn, ok = _finish_step(plant, X, Xn)
-            alive_n = alive & ok
-            t_fail = jnp.where(alive & ~ok, t, t_fail)
-            return (jax.tree.map(lambda a, b: jnp.where(alive_n, a, b), Xn, X), alive_n, t_fail)
-
-        return jax.lax.fori_loop(0, spec.n_sub, sub, carry)
-
-    def block(carry, r):
-        X, alive, t_fail = carry
-        k0 = r * steps_per_record
-        t = t0 + k0 * dt
-        rec, cmd = _record(law_fn, params, traj, plant, t, X)
-        if sampled:
-            j0 = r * spec.record_every
-            carry = sample_period(carry, j0, cmd)
-
-            def more(i, c):
-                Xi = c[0]
-                ti = t0 + (j0 + i) * spec.n_sub * dt
-                _, cmd_i = _record(law_fn, params, traj, plant, ti, Xi)
-                return sample_period(c, j0 + i, cmd_i)
-
-            carry = jax.lax.fori_loop(1, spec.record_every, more, carry)
+            _, acc = jax.lax.fori_loop(1, 4, later, (k1, k1))
+            Xn = jax.tree.map(lambda x, a: x + dt / 6.0 * a, X, acc)
         else:
-            carry = jax.lax.fori_loop(0, spec.record_every, lambda i, c: step_continuous(c, k0 + i), carry)
-        return carry, rec
+            k2, _ = stage(t_h, _axpy(0.5 * dt, k1, X), ref_h)
+            k3, _ = stage(t_h, _axpy(0.5 * dt, k2, X), ref_h)
+            k4, _ = stage(t_n, _axpy(dt, k3, X), ref_n)
+            Xn = _rk4_combine(X, dt, k1, k2, k3, k4)
+        Xn, ok = _finish_step(plant, X, Xn)
+        X, alive, t_fail = advance(X, alive, t_fail, Xn, ok, t)
+        return (X, alive, t_fail, ref_n), (t, ref0, cmd, diag, applied)
 
-    carry0 = (X0, jnp.asarray(True), jnp.asarray(jnp.nan))
-    (Xf, alive, t_fail), recs = jax.lax.scan(block, carry0, jnp.arange(spec.n_records))
+    def sample(carry, j):
+        """One control period from sample j: the law once, its command held over n_sub steps."""
+        X, alive, t_fail, _ = carry
+        t = t0 + j * spec.n_sub * dt
+        ref = _reference(traj, t)
+        state, ext = X
+        cmd, diag = law_fn(params, t, state, ext, ref)
+        f = lambda ti, Xi: _plant_stage(plant, J_inv, ti, Xi, cmd)
+        _, applied = f(t, X)
+
+        def sub(c, i):
+            X, alive, t_fail = c
+            ti = t + i * dt
+            k1, _ = f(ti, X)
+            k2, _ = f(ti + 0.5 * dt, _axpy(0.5 * dt, k1, X))
+            k3, _ = f(ti + 0.5 * dt, _axpy(0.5 * dt, k2, X))
+            k4, _ = f(ti + dt, _axpy(dt, k3, X))
+            Xn, ok = _finish_step(plant, X, _rk4_combine(X, dt, k1, k2, k3, k4))
+            return advance(X, alive, t_fail, Xn, ok, ti), None
+
+        X1, alive, t_fail = jax.lax.fori_loop(0, spec.n_sub, lambda i, c: sub(c, i)[0], (X, alive, t_fail),
+                                              unroll=spec.unroll)
+        return (X1, alive, t_fail, ref), (t, ref, cmd, diag, applied)
+
+    advance_one = sample if sampled else step
+    per_record = spec.record_every
+
+    # Loop indices are counters in the carry, never ``xs`` arrays: a scan over
+    # jnp.arange(n) made XLA copy the whole index array every iteration (+4 µs/step at
+    # n = 10⁴, docs/benchmarks.md).
+    def block(carry, _):
+        inner, acc, r = carry
+        X, alive = inner[0], inner[1]
+        k0 = r * per_record
+        inner, (t, ref, cmd, diag, applied) = advance_one(inner, k0)
+        rec = _record_dict(t, X, ref, cmd, diag, applied)
+        if per_record > 1:
+            inner = jax.lax.fori_loop(1, per_record, lambda i, c: advance_one(c, k0 + i)[0], inner,
+                                      unroll=spec.unroll)
+        if spec.summary:
+            acc = _summary_update(acc, rec, alive, settle_tol)
+        return (inner, acc, r + 1), (rec if spec.records else None)
+
+    carry0 = ((X0, jnp.asarray(True), jnp.asarray(jnp.nan, dtype=jnp.float64), _reference(traj, t0)),
+              _summary_init() if spec.summary else None, jnp.zeros((), jnp.int32))
+    outer_unroll = spec.unroll if per_record == 1 else 1
+    ((Xf, alive, t_fail, _), acc, _), recs = jax.lax.scan(block, carry0, None, length=spec.n_records,
+                                                          unroll=outer_unroll)
     t_end = t0 + spec.n_records * steps_per_record * dt
-    last, _ = _record(law_fn, params, traj, plant, t_end, Xf)
-    recs = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]], axis=0), recs, last)
-    return recs, alive, t_fail
+    ref_end = _reference(traj, t_end)
+    _, (cmd, diag, applied) = stage(t_end, Xf, ref_end)
+    last = _record_dict(t_end, Xf, ref_end, cmd, diag, applied)
+    out = {}
+    if spec.records:
+        out = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]], axis=0), recs, last)
+    if spec.summary:
+        acc = _summary_update(acc, last, alive, settle_tol)
+        out["summary"] = _summary_final(acc, alive, t_fail, t0, steps_per_record * dt)
+    return out, alive, t_fail
 
 
 _run_jit = jax.jit(run, static_argnames=("law_fn", "spec"))
@@ -185,14 +311,17 @@ def _signature(args):
     return treedef, tuple((np.shape(x), jnp.result_type(x)) for x in leaves)
 
 
-def compiled_run(law_fn, spec, args, fn=_run_jit, cache=_COMPILED):
+def compiled_run(law_fn, spec, args, fn=_run_jit, cache=_COMPILED, **static):
     """The compiled run for these static options and argument shapes, and the seconds
-    spent compiling it now (0 when it was cached). Values never trigger a recompile."""
-    key = (fn, law_fn, spec, _signature(args))
+    spent compiling it now (0 when it was cached). Values never trigger a recompile.
+
+    ``static`` are further static keyword arguments of ``fn`` (hashable; part of the key).
+    """
+    key = (fn, law_fn, spec, tuple(sorted(static.items())), _signature(args))
     if key in cache:
         return cache[key], 0.0
     tic = time.perf_counter()
-    compiled = fn.lower(law_fn, *args, spec=spec).compile()
+    compiled = fn.lower(law_fn, *args, spec=spec, **static).compile()
     cache[key] = compiled
     return compiled, time.perf_counter() - tic
 
@@ -224,7 +353,7 @@ def _spec(t0, t_final, dt, control_rate, record_every) -> tuple[RunSpec, float]:
 
 def simulate(controller, state0, *, t_final, dt, t0=0.0, ext0=None, plant: Plant | None = None,
              disturbance=None, limits=None, control_rate=None, record_every: int = 1,
-             progress=None) -> SimResult:
+             progress=None, fold_stages: bool = False) -> SimResult:
     """Simulate the closed loop of ``controller`` and a plant.
 
     Parameters
@@ -238,12 +367,16 @@ def simulate(controller, state0, *, t_final, dt, t0=0.0, ext0=None, plant: Plant
     record_every : record every k-th step (continuous) or sample (sampled)
     progress : optional callable(fraction); the run is then split into up to ~20
         chunks of one compiled shape, and ``progress`` is called after each
+    fold_stages : compile RK4's stages 2–4 as a loop (the law is compiled twice instead
+        of five times: about half the compile time, ~20 % more run time per step;
+        docs/benchmarks.md). Use it when the first result matters more than throughput.
 
     Returns
     -------
     SimResult
     """
     spec, dt = _spec(t0, t_final, dt, control_rate, record_every)
+    spec = spec._replace(fold_stages=bool(fold_stages))
     state0 = validate_state(state0, "state0")
     check_reference(controller.trajectory, float(t0), float(t_final))
     check_step(controller.params, dt, control_rate)
