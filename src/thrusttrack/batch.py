@@ -1,0 +1,399 @@
+"""Many closed loops at once: :func:`simulate_batch` is ``jax.vmap`` over the one pure
+closed-loop core :func:`thrusttrack.simulate.run` (no batched twin of anything).
+
+What may differ between the cases of a batch:
+
+* the initial state (``states0`` with a leading batch axis, or a list of States);
+* the law's parameters (``params``: a list of LawParams, or one LawParams whose leaves
+  have an extra leading axis where they vary, e.g. from :func:`batch_gains`, which
+  solves P for each case's K);
+* the plant (``plants``: a list of Plants, e.g. other masses and inertias), or only the
+  disturbance (``disturbances``: a list, e.g. one seed per case) on the controller's
+  own model.
+
+Everything is stacked on the host into arrays with a leading axis of length B; which
+leaves carry that axis is decided by structure and shapes only, so a new batch with
+other *values* reuses the compiled program (``simulate.compiled_run``).
+
+Memory: ``record_every=k`` keeps every k-th step, ``summary_only=True`` keeps no time
+axis at all (the summary is accumulated inside the loop).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import so3
+from ._pytree import replace
+from ._validate import finite_scalar
+from .body import State
+from .checks import check_reference, check_step, fastest_rate
+from .errors import ParameterError, Status
+from .gains import gain_matrix, lyapunov_P
+from .laws.backstepping import Ext
+from .laws.controller import _initial_ext
+from .plant import Plant
+from .result import SimResult
+from .simulate import SUMMARY_FIELDS, _spec, compiled_run, default_plant, run
+
+__all__ = ["simulate_batch", "BatchResult", "batch_gains", "stack"]
+
+
+# -- host helpers ---------------------------------------------------------------------
+
+def _structure_matches(a, b) -> bool:
+    """Same pytree structure; node metadata may differ only on disturbance models,
+    whose static fields (seed, band) describe how their arrays were drawn."""
+    if a == b:
+        return True
+    na, nb = a.node_data(), b.node_data()
+    if na is None or nb is None:
+        return na is None and nb is None and a.num_leaves == b.num_leaves
+    if na[0] is not nb[0]:
+        return False
+    if na[1] != nb[1] and getattr(na[0], "__module__", "") != "thrusttrack.disturbances":
+        return False
+    ca, cb = a.children(), b.children()
+    return len(ca) == len(cb) and all(_structure_matches(x, y) for x, y in zip(ca, cb))
+
+
+def stack(items: Sequence, field: str = "items"):
+    """Stack like pytrees (States, LawParams, Plants, disturbances) along a new leading axis.
+
+    Every leaf gets the batch axis, whether or not its values differ (the compiled
+    program then depends only on the structure, never on the values). Disturbance
+    models drawn from different seeds stack: their arrays are what is stacked (the
+    result keeps the first item's static seed/band, which are construction-time only).
+    """
+    items = list(items)
+    if not items:
+        raise ParameterError(field, "must not be empty")
+    leaves0, td0 = jax.tree.flatten(items[0])
+    cols = [[np.asarray(x)] for x in leaves0]
+    for i, it in enumerate(items[1:], start=1):
+        leaves, td = jax.tree.flatten(it)
+        if not _structure_matches(td, td0):
+            raise ParameterError(f"{field}[{i}]", f"must have the same structure as {field}[0] "
+                                 f"(same kinds of forces, disturbance, limits, options); got {td} vs {td0}")
+        for c, (col, x) in enumerate(zip(cols, leaves)):
+            x = np.asarray(x)
+            if x.shape != col[0].shape:
+                raise ParameterError(f"{field}[{i}]", f"leaf {c} has shape {x.shape}, {field}[0] has {col[0].shape}")
+            col.append(x)
+    return jax.tree.unflatten(td0, [jnp.asarray(np.stack(col)) for col in cols])
+
+
+def batch_gains(controller, *, kp, kd, k1, k2, Q=None):
+    """The controller's LawParams with per-case gains: K, P, Q, k1, k2 get a batch axis.
+
+    kp, kd : (B,) or (B, 3) per case (N/m, N·s/m; (B, 3): per world axis), or one number
+        for all cases; k1, k2 : (B,) 1/s, or one number; Q : one Q for all cases (default I).
+    A 1-D array is always per case. P is solved for each case from its own K
+    (gains.lyapunov_P), so V stays a Lyapunov function case by case. Pass the result
+    as ``simulate_batch(params=...)``.
+    """
+    args = {"kp": np.asarray(kp, dtype=float), "kd": np.asarray(kd, dtype=float),
+            "k1": np.asarray(k1, dtype=float), "k2": np.asarray(k2, dtype=float)}
+    for name, a in args.items():
+        if a.ndim > (2 if name in ("kp", "kd") else 1) or (a.ndim == 2 and a.shape[1] != 3):
+            raise ParameterError(name, f"must be one number, (B,){' or (B, 3)' if name in ('kp', 'kd') else ''}; got shape {a.shape}")
+    lengths = {a.shape[0] for a in args.values() if a.ndim >= 1}
+    if len(lengths) != 1:
+        raise ParameterError("batch_gains", f"give per-case gains with one common leading length B (lengths {sorted(lengths)})")
+    B = lengths.pop()
+
+    def case(name, i):
+        a = args[name]
+        return a if a.ndim == 0 else a[i]
+
+    m = float(controller.params.mass)
+    Ks, Ps, Qs, k1s, k2s = [], [], [], [], []
+    for i in range(B):
+        try:
+            K = gain_matrix(case("kp", i), case("kd", i))
+            P, Qm = lyapunov_P(K, m, Q)
+            k1s.append(finite_scalar("k1", case("k1", i), positive=True))
+            k2s.append(finite_scalar("k2", case("k2", i), positive=True))
+        except ParameterError as err:
+            raise ParameterError(f"{err.field}[case {i}]", str(err).split(": ", 1)[-1]) from None
+        Ks.append(K), Ps.append(P), Qs.append(Qm)
+    return replace(controller.params, K=jnp.asarray(np.stack(Ks)), P=jnp.asarray(np.stack(Ps)),
+                   Q=jnp.asarray(np.stack(Qs)), k1=jnp.asarray(np.array(k1s)), k2=jnp.asarray(np.array(k2s)))
+
+
+def _axes_against(tree, reference, field: str):
+    """Axis 0 on the leaves of ``tree`` that have one dimension more than in ``reference``."""
+    leaves, td = jax.tree.flatten(tree)
+    ref_leaves, ref_td = jax.tree.flatten(reference)
+    if td != ref_td:
+        raise ParameterError(field, "must have the structure of controller.params (same forces, options), "
+                             "with a leading batch axis on the leaves that vary")
+    axes = []
+    for x, r in zip(leaves, ref_leaves):
+        nd, rd = np.ndim(x), np.ndim(r)
+        if nd == rd + 1 and np.shape(x)[1:] == np.shape(r):
+            axes.append(0)
+        elif np.shape(x) == np.shape(r):
+            axes.append(None)
+        else:
+            raise ParameterError(field, f"a leaf of shape {np.shape(x)} does not match {np.shape(r)} (or B × that)")
+    return leaves, axes
+
+
+def _batched_states(states0) -> State:
+    if isinstance(states0, (list, tuple)) and not isinstance(states0, State):
+        states0 = stack([State(*s) for s in states0], "states0")
+    try:
+        p, v, R, w = (np.asarray(x, dtype=float) for x in states0)
+    except (TypeError, ValueError):
+        raise ParameterError("states0", "must be a State with a leading batch axis, or a list of States") from None
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ParameterError("states0", f"p must have shape (B, 3), not {p.shape}")
+    B = p.shape[0]
+    for name, a, shape in (("v", v, (B, 3)), ("R", R, (B, 3, 3)), ("w", w, (B, 3))):
+        if a.shape != shape:
+            raise ParameterError(f"states0.{name}", f"must have shape {shape}, not {a.shape}")
+    for name, a in (("p", p), ("v", v), ("R", R), ("w", w)):
+        bad = np.nonzero(~np.all(np.isfinite(a.reshape(B, -1)), axis=1))[0]
+        if bad.size:
+            raise ParameterError(f"states0.{name}[{bad[0]}]", "must be finite")
+    err = so3.orthogonality_error(R)
+    det = np.linalg.det(R)
+    bad = np.nonzero((err > 1e-6) | (det <= 0))[0]
+    if bad.size:
+        i = bad[0]
+        raise ParameterError(f"states0.R[{i}]", f"must be a rotation matrix (‖RᵀR − I‖ = {err[i]:.2e}, det = {det[i]:.3g})")
+    return State(*(jnp.asarray(a) for a in (p, v, R, w)))
+
+
+def _take(leaves, axes, treedef, i):
+    return jax.tree.unflatten(treedef, [np.asarray(x)[i] if a == 0 else x for x, a in zip(leaves, axes)])
+
+
+# -- the batched core -----------------------------------------------------------------
+
+def _batched_run(law_fn, leaves, *, treedef, axes, spec):
+    def one(*lv):
+        params, traj, plant, s0, e0, t0, dt, tol = jax.tree.unflatten(treedef, lv)
+        return run(law_fn, params, traj, plant, s0, e0, t0, dt, spec, tol)
+
+    return jax.vmap(one, in_axes=axes)(*leaves)
+
+
+_batch_jit = jax.jit(_batched_run, static_argnames=("law_fn", "treedef", "axes", "spec"))
+
+
+# -- the result -------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class BatchResult:
+    """The outcome of B closed loops (host arrays, read-only; leading axis: the case).
+
+    summary_arrays : dict of SUMMARY_FIELDS → (B,) or (B, 3) arrays (always present).
+    records : dict of series (B, N, …) as in SimResult, or None with ``summary_only``.
+    alive : (B,) bool; t_fail : (B,) s (nan if the case did not fail).
+    compile_time, run_time : s (compile_time is 0 when the program was cached).
+    """
+
+    summary_arrays: dict
+    records: dict | None
+    alive: np.ndarray
+    t_fail: np.ndarray
+    compile_time: float
+    run_time: float
+    dt: float
+    control_rate: float | None
+    _plant: tuple = dataclasses.field(repr=False, default=())
+
+    def __len__(self) -> int:
+        return int(self.alive.shape[0])
+
+    @property
+    def status(self) -> list[Status]:
+        return [Status(int(s)) for s in self.summary_arrays["status"]]
+
+    @property
+    def ok(self) -> np.ndarray:
+        return self.summary_arrays["status"] == int(Status.OK)
+
+    def summary(self) -> dict[str, np.ndarray]:
+        """The summary table: one column per SUMMARY_FIELDS entry, one row per case
+        (status as names). The same numbers as ``case(i).summary()`` (where recorded)."""
+        out = dict(self.summary_arrays)
+        out["status"] = np.array([s.name for s in self.status])
+        return out
+
+    def to_csv(self, path) -> None:
+        import csv
+        table = self.summary()
+        cols = []
+        for k, a in table.items():
+            cols += [(f"{k}_{'xyz'[j]}", a[:, j]) for j in range(a.shape[1])] if a.ndim == 2 else [(k, a)]
+        with open(path, "w", newline="") as fh:
+            wr = csv.writer(fh)
+            wr.writerow(["case"] + [c for c, _ in cols])
+            for i in range(len(self)):
+                wr.writerow([i] + [a[i] if a.dtype.kind in "US" else repr(a[i].item()) for _, a in cols])
+
+    def case(self, i: int) -> SimResult:
+        """Case ``i`` as a SimResult (needs the records: not available with summary_only)."""
+        if self.records is None:
+            raise ParameterError("case", "this batch ran with summary_only=True: it kept no time series "
+                                 "(rerun the cases you need with simulate, or the batch with record_every=k)")
+        if not -len(self) <= i < len(self):
+            raise ParameterError("case", f"must be in [0, {len(self)})", i)
+        recs = jax.tree.map(lambda a: a[i], self.records)
+        plant = _take(*self._plant, i)
+        return SimResult.from_records(recs, alive=bool(self.alive[i]), t_fail=float(self.t_fail[i]), plant=plant,
+                                      dt=self.dt, control_rate=self.control_rate,
+                                      meta={"thrust_axis": np.asarray(plant.body.thrust_axis).tolist(), "case": int(i)})
+
+
+# -- the driver ------------------------------------------------------------------------
+
+def simulate_batch(controller, states0, *, t_final, dt, t0=0.0, ext0=None, params=None,
+                   plants=None, disturbances=None, limits=None, control_rate=None,
+                   record_every: int = 1, summary_only: bool = False, settle_tol=0.01,
+                   unroll: int = 1, fold_stages: bool = False) -> BatchResult:
+    """Simulate B closed loops of ``controller`` at once (one compiled, vmapped loop).
+
+    Parameters
+    ----------
+    controller : Backstepping (its law, trajectory and, by default, its params and model)
+    states0 : State with arrays (B, 3), (B, 3), (B, 3, 3), (B, 3), or a list of B States
+    t_final, dt, t0, control_rate, record_every : as in :func:`thrusttrack.simulate`
+    ext0 : Ext or (u, u̇) with (B,) arrays; default ((Re)ᵀ g_d, 0) per case
+    params : None (controller.params), a list of LawParams, or LawParams with a leading
+        batch axis on the leaves that vary (see :func:`batch_gains`)
+    plants : None (the controller's model), one Plant for all, or a list of B Plants
+    disturbances : a list of B disturbances on the controller's model (with ``plants=None``)
+    limits : Limits for all cases (with ``plants=None``)
+    summary_only : keep no time series, only the summary (memory O(B))
+    settle_tol : m, the position error band of the summary's settle time
+    unroll : lax.scan unroll factor of the loop over steps (speed only)
+    fold_stages : RK4 stages 2–4 compiled as a loop: about half the compile time, a
+        little more run time (see :func:`thrusttrack.simulate`)
+
+    Returns
+    -------
+    BatchResult
+    """
+    spec, dt = _spec(t0, t_final, dt, control_rate, record_every)
+    if not isinstance(unroll, (int, np.integer)) or unroll < 1:
+        raise ParameterError("unroll", "must be an integer ≥ 1", unroll)
+    spec = spec._replace(records=not summary_only, summary=True, unroll=int(unroll), fold_stages=bool(fold_stages))
+    t0 = finite_scalar("t0", t0)
+    settle_tol = finite_scalar("settle_tol", settle_tol, positive=True)
+    check_reference(controller.trajectory, t0, float(t_final))
+    base = controller.params
+
+    # the law's parameters
+    if params is None:
+        params = base
+        p_leaves, p_axes = jax.tree.leaves(base), [None] * len(jax.tree.leaves(base))
+    elif isinstance(params, (list, tuple)):
+        params = stack(params, "params")
+        p_leaves = jax.tree.leaves(params)
+        p_axes = [0] * len(p_leaves)
+    else:
+        p_leaves, p_axes = _axes_against(params, base, "params")
+
+    # the plant
+    if plants is not None and (disturbances is not None or limits is not None):
+        raise ParameterError("plants", "give disturbance/limits inside each Plant, or omit plants")
+    if plants is None:
+        if disturbances is None:
+            plant = default_plant(controller, None, limits)
+            pl_axes = [None] * len(jax.tree.leaves(plant))
+        else:
+            dist = stack(disturbances, "disturbances")
+            plant = default_plant(controller, dist, limits)
+            dist_ids = {id(x) for x in jax.tree.leaves(dist)}
+            pl_axes = [0 if id(x) in dist_ids else None for x in jax.tree.leaves(plant)]
+    elif isinstance(plants, Plant):
+        plant = plants
+        pl_axes = [None] * len(jax.tree.leaves(plant))
+    else:
+        plants = list(plants)
+        for i, p in enumerate(plants):
+            if not isinstance(p, Plant):
+                raise ParameterError(f"plants[{i}]", "must be a tt.Plant", p)
+        plant = stack(plants, "plants")
+        pl_axes = [0] * len(jax.tree.leaves(plant))
+
+    # the initial states
+    if isinstance(states0, State) and np.ndim(states0.p) == 1:
+        states = State(*(jnp.asarray(np.asarray(x, dtype=float)) for x in states0))
+        s_axes = None
+    else:
+        states = _batched_states(states0)
+        s_axes = 0
+
+    sizes = {np.shape(x)[0] for x, a in zip(p_leaves, p_axes) if a == 0}
+    sizes |= {np.shape(x)[0] for x, a in zip(jax.tree.leaves(plant), pl_axes) if a == 0}
+    if s_axes == 0:
+        sizes.add(states.p.shape[0])
+    if not sizes:
+        raise ParameterError("states0", "nothing varies across the batch: give B states (or B params/plants)")
+    if len(sizes) > 1:
+        raise ParameterError("simulate_batch", f"the batched inputs disagree on the batch size B: {sorted(sizes)}")
+    B = sizes.pop()
+
+    # the step-size check (for the fastest case when the gains vary)
+    if any(a == 0 for a in p_axes):
+        p_td = jax.tree.structure(params)
+        rates = [fastest_rate(_take(p_leaves, p_axes, p_td, i)) for i in range(B)]
+        check_step(_take(p_leaves, p_axes, p_td, int(np.argmax(rates))), dt, control_rate)
+    else:
+        check_step(params, dt, control_rate)
+
+    # the initial thrust states
+    if ext0 is None:
+        p_td = jax.tree.structure(params)
+        init = lambda s, *lv: _initial_ext(jax.tree.unflatten(p_td, lv), controller.trajectory, jnp.asarray(t0), s)
+        ext = jax.vmap(init, in_axes=(None if s_axes is None else State(0, 0, 0, 0), *p_axes),
+                       axis_size=B)(states, *p_leaves)
+        e_axes = 0
+    else:
+        try:
+            u, ud = (ext0.u, ext0.u_dot) if isinstance(ext0, Ext) else ext0
+        except (TypeError, ValueError):
+            raise ParameterError("ext0", "must be an Ext or the pair (u, u_dot), each (B,)", ext0) from None
+        u, ud = np.broadcast_to(np.asarray(u, dtype=float), (B,)), np.broadcast_to(np.asarray(ud, dtype=float), (B,))
+        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(ud))):
+            raise ParameterError("ext0", "must be finite")
+        ext = Ext(jnp.asarray(u), jnp.asarray(ud), None)
+        e_axes = 0
+
+    args = (params, controller.trajectory, plant, states, ext, jnp.asarray(t0), jnp.asarray(dt), jnp.asarray(settle_tol))
+    leaves, treedef = jax.tree.flatten(args)
+    traj_n = len(jax.tree.leaves(controller.trajectory))
+    e_n = len(jax.tree.leaves(ext))
+    axes = tuple(p_axes + [None] * traj_n + pl_axes + [s_axes] * 4 + [e_axes] * e_n + [None, None, None])
+    if len(axes) != len(leaves):  # pragma: no cover - a structure this module does not know
+        raise ParameterError("simulate_batch", "internal: axes and arguments disagree")
+    leaves = [jnp.asarray(x) for x in leaves]
+    compiled, ct = compiled_run(controller.law, spec, (leaves,), fn=_batch_jit, treedef=treedef, axes=axes)
+    tic = time.perf_counter()
+    out, alive, t_fail = compiled(leaves)
+    jax.block_until_ready(out)
+    rt = time.perf_counter() - tic
+
+    summary = {k: np.asarray(v) for k, v in out.pop("summary").items()}
+    records = None
+    if spec.records:
+        records = jax.tree.map(np.asarray, out)
+        for a in jax.tree.leaves(records):
+            a.setflags(write=False)
+    for a in summary.values():
+        a.setflags(write=False)
+    pl_leaves, pl_td = jax.tree.flatten(plant)
+    return BatchResult(summary_arrays=summary, records=records, alive=np.asarray(alive), t_fail=np.asarray(t_fail),
+                       compile_time=ct, run_time=rt, dt=dt, control_rate=control_rate,
+                       _plant=(pl_leaves, pl_axes, pl_td))

@@ -1,0 +1,232 @@
+"""simulate_batch: a batch of N equals N single runs, compiles once, keeps memory bounded."""
+
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import thrusttrack as tt
+from thrusttrack import so3
+from thrusttrack.batch import BatchResult, batch_gains, simulate_batch, stack
+from thrusttrack.plant import plant_derivative
+
+from _physics import quadrotor
+
+S = sys.modules["thrusttrack.simulate"]  # the module (tt.simulate is the function)
+
+# Tolerance of "batch == loop". Both run the same jaxpr; only XLA's code for the
+# vmapped program differs (other fusion and vector order, J⁻¹·x vs J⁻¹·x in a batched
+# dot), so each operation may round differently, by ~1e-16 relative. The closed loop is
+# exponentially stable, so such differences do not grow: over these runs the largest
+# difference measured is ~1e-14 relative to the size of each series. RTOL = 1e-10 is
+# four orders above that and eight below any modelling effect (a 1e-3 change of a gain
+# moves the states by ~1e-5 relative within 0.3 s).
+RTOL, ATOL = 1e-10, 1e-13
+
+G = [tt.Gravity(9.81)]
+# one horizon and record spacing for (almost) all tests: programs compile once per structure
+RUN = dict(t_final=0.2, dt=1e-3, record_every=10)
+TRAJ = tt.trajectories.Circle(radius=1.0, period=5.0, center=(0.0, 0.0, 1.0))
+
+
+def _ctrl(**kw):
+    base = dict(forces=G, kp=4.0, kd=2.8, k1=3.0, k2=3.0)
+    base.update(kw)
+    return tt.Backstepping(quadrotor(), TRAJ, **base)
+
+
+def _states(n, seed=0):
+    rng = np.random.default_rng(seed)
+    ref0 = np.asarray(TRAJ.derivatives(0.0))
+    out = []
+    for _ in range(n):
+        p = ref0[0] + rng.normal(scale=0.3, size=3)
+        v = ref0[1] + rng.normal(scale=0.2, size=3)
+        R = so3.random_rotation(rng, max_angle=0.5)
+        w = rng.normal(scale=0.3, size=3)
+        out.append(tt.State(p, v, R, w))
+    return out
+
+
+def _assert_same(batch: BatchResult, i: int, single: tt.SimResult):
+    one = batch.case(i)
+    assert one.status == single.status
+    for k, a in single.arrays().items():
+        b = getattr(one, k)
+        assert b.shape == a.shape, k
+        scale = max(float(np.max(np.abs(a))), 1.0)
+        np.testing.assert_allclose(b, a, rtol=RTOL, atol=ATOL * scale, err_msg=k)
+
+
+def test_batch_of_states_and_gains_equals_single_runs():
+    ctrl = _ctrl()
+    states = _states(3)
+    kp = np.array([4.0, 3.0, 6.0])
+    kd = np.array([2.8, 2.5, 3.5])
+    k1 = np.array([3.0, 2.0, 4.0])
+    k2 = np.array([3.0, 4.0, 2.5])
+    params = batch_gains(ctrl, kp=kp, kd=kd, k1=k1, k2=k2)
+    res = simulate_batch(ctrl, states, params=params, **RUN)
+    assert len(res) == 3 and np.all(res.ok)
+    assert res.records["p"].shape == (3, 21, 3)
+    for i in range(3):
+        ci = _ctrl(kp=kp[i], kd=kd[i], k1=k1[i], k2=k2[i])
+        single = tt.simulate(ci, states[i], **RUN)
+        _assert_same(res, i, single)
+    # P solved per case: it satisfies each case's Lyapunov equation
+    for i in range(3):
+        np.testing.assert_allclose(params.P[i], _ctrl(kp=kp[i], kd=kd[i], k1=k1[i], k2=k2[i]).params.P, rtol=1e-12)
+
+
+def test_batch_of_plants_and_disturbance_seeds_equals_single_runs():
+    """Vehicle parameters (mass, inertia) and random disturbances differ per case."""
+    ctrl = _ctrl()
+    states = _states(3, seed=1)
+    masses = [0.5, 0.55, 0.45]
+    inertias = [[0.003, 0.003, 0.005], [0.0033, 0.0031, 0.0052], [0.0028, 0.003, 0.0049]]
+    dists = [tt.disturbances.BandLimited(bound=0.2, band=(0.2, 2.0), seed=s, torque_bound=1e-3) for s in (3, 3, 5)]
+    plants = [tt.Plant(tt.RigidBody(m, J, (0, 0, 1)), forces=G, disturbance=d)
+              for m, J, d in zip(masses, inertias, dists)]
+    res = simulate_batch(ctrl, states, plants=plants, **RUN)
+    assert np.all(res.ok)
+    # (case 0 is the next test's; each seed is another program for simulate, since
+    # BandLimited keeps its seed as static metadata)
+    for i in (1, 2):
+        single = tt.simulate(ctrl, states[i], plant=plants[i], **RUN)
+        _assert_same(res, i, single)
+    # the seeds really differ (the cases are not copies of one another)
+    assert np.ptp(res.records["delta"][:, -1, 0]) > 1e-3
+
+
+def test_disturbance_seeds_on_the_controllers_model():
+    ctrl = _ctrl()
+    s = _states(1, seed=2)[0]
+    dists = [tt.disturbances.BandLimited(bound=0.2, band=(0.2, 2.0), seed=k, torque_bound=1e-3) for k in (3, 6, 7)]
+    res = simulate_batch(ctrl, tt.State(*(np.stack([x] * 3) for x in s)), disturbances=dists, **RUN)
+    single = tt.simulate(ctrl, s, disturbance=dists[0], **RUN)
+    _assert_same(res, 0, single)
+    assert np.ptp(res.records["p"][:, -1, 0]) > 1e-6
+
+
+@pytest.mark.slow  # ~15–40 s: the robust law compiles slowly (docs/benchmarks.md)
+def test_robust_law_with_heading_batch_equals_single_runs():
+    """The general (linearised) path of the law and the heading law under vmap; RK4 with
+    its stages folded into a loop (the option that halves the compile time)."""
+    ctrl = _ctrl(forces=G + [tt.QuadraticDrag(0.15)],
+                 redesign=tt.Redesign(eta=(0.3, 0.3, 0.3, 1e-3), eps=(0.05, 0.05, 0.05, 0.05)),
+                 heading=tt.Heading(kphi=4, ks=4))
+    states = _states(2, seed=3)
+    res = simulate_batch(ctrl, states, fold_stages=True, **RUN)
+    _assert_same(res, 1, tt.simulate(ctrl, states[1], fold_stages=True, **RUN))
+
+
+def test_sampled_data_batch_equals_single_runs():
+    ctrl = _ctrl()
+    states = _states(2, seed=4)
+    res = simulate_batch(ctrl, states, t_final=0.2, dt=1e-3, control_rate=100.0, record_every=2)
+    _assert_same(res, 1, tt.simulate(ctrl, states[1], t_final=0.2, dt=1e-3, control_rate=100.0, record_every=2))
+
+
+def test_summary_only_keeps_no_time_axis_and_matches_the_recorded_summary():
+    ctrl = _ctrl()
+    states = _states(3, seed=5)
+    params = batch_gains(ctrl, kp=[4.0, 1.0, 8.0], kd=2.8, k1=3.0, k2=3.0)
+    kw = dict(RUN, params=params, settle_tol=0.44)  # errors ≈ 0.47→0.42, 0.52→0.50, 0.39→0.42 m
+    full = simulate_batch(ctrl, states, **kw)
+    small = simulate_batch(ctrl, states, summary_only=True, **kw)
+    assert small.records is None
+    for k, a in small.summary_arrays.items():
+        assert a.shape in ((3,), (3, 3)), (k, a.shape)       # no time axis anywhere
+    with pytest.raises(tt.ParameterError, match="summary_only"):
+        small.case(0)
+    table = small.summary()
+    assert set(table) == set(S.SUMMARY_FIELDS)
+    for k in S.SUMMARY_FIELDS:
+        if k == "status":
+            assert list(table[k]) == list(full.summary()[k])
+        else:
+            np.testing.assert_allclose(small.summary_arrays[k], full.summary_arrays[k], rtol=1e-12, equal_nan=True)
+    # the in-loop summary is the one SimResult computes from the series
+    for i in range(3):
+        ref = full.case(i).summary(settle_tol=0.44)
+        for k in S.SUMMARY_FIELDS:
+            if k == "status":
+                assert table[k][i] == ref["status"]
+            elif k == "t_fail":
+                assert np.isnan(small.summary_arrays[k][i]) and ref[k] is None
+            else:
+                np.testing.assert_allclose(small.summary_arrays[k][i], np.asarray(ref[k], dtype=float),
+                                           rtol=1e-12, atol=1e-15, equal_nan=True, err_msg=k)
+    assert np.all(small.summary_arrays["V_monotone"])
+    # the settle time's three cases: settles during the run, never, from the start
+    st = small.summary_arrays["settle_time_s"]
+    assert 0.0 < st[0] < 0.2 and np.isnan(st[1]) and st[2] == 0.0
+
+
+def test_new_values_do_not_recompile_new_shapes_do():
+    ctrl = _ctrl()
+    cache = S._COMPILED
+    kw = dict(RUN, summary_only=True, settle_tol=0.44)
+    first = simulate_batch(ctrl, _states(3, seed=6), params=batch_gains(ctrl, kp=[4, 5, 6], kd=2.8, k1=3, k2=3), **kw)
+    n = len(cache)
+    # other states, other gains, other masses in the model: same shapes -> cached program
+    ctrl2 = tt.Backstepping(tt.RigidBody(0.6, [0.004, 0.004, 0.006], (0, 0, 1)), TRAJ, forces=G,
+                            kp=4.0, kd=2.8, k1=3.0, k2=3.0)
+    again = simulate_batch(ctrl2, _states(3, seed=7), params=batch_gains(ctrl2, kp=[3, 2, 7], kd=[2, 3, 4], k1=2, k2=5), **kw)
+    assert again.compile_time == 0.0 and len(cache) == n
+    assert not np.allclose(again.summary_arrays["V_initial"], first.summary_arrays["V_initial"])
+    # another batch size is another shape: one new program
+    more = simulate_batch(ctrl, _states(2, seed=8), params=batch_gains(ctrl, kp=[4, 5], kd=2.8, k1=3, k2=3), **kw)
+    assert more.compile_time > 0.0 and len(cache) == n + 1
+
+
+def test_a_failing_case_does_not_spoil_the_others():
+    """One case with gains far too fast for dt goes non-finite; its neighbours stay OK
+    (same shapes as the first test: no new compilation)."""
+    ctrl = _ctrl()
+    states = _states(3)
+    params = batch_gains(ctrl, kp=[4.0, 4e4, 6.0], kd=[2.8, 2e3, 3.5], k1=[3.0, 5e3, 4.0], k2=[3.0, 5e3, 2.5])
+    with pytest.warns(UserWarning, match="fastest closed-loop mode"):
+        res = simulate_batch(ctrl, states, params=params, **RUN)
+    assert res.status == [tt.Status.OK, tt.Status.NONFINITE, tt.Status.OK]
+    assert 0.0 < res.t_fail[1] < RUN["t_final"] and np.isnan(res.t_fail[0])
+    bad = res.case(1)
+    assert bad.status == tt.Status.NONFINITE and bad.t[-1] <= res.t_fail[1] + 1e-12
+    assert np.all(np.isfinite(bad.p)) and np.all(np.isfinite(bad.V))
+    assert res.summary()["status"][1] == "NONFINITE" and np.isfinite(res.summary_arrays["max_position_error_m"][1])
+    _assert_same(res, 2, tt.simulate(_ctrl(kp=6.0, kd=3.5, k1=4.0, k2=2.5), states[2], **RUN))
+
+
+def test_plant_rhs_with_inverse_inertia_equals_plant_derivative():
+    rng = np.random.default_rng(10)
+    J = np.array([[0.003, 1e-4, 0.0], [1e-4, 0.0032, 2e-4], [0.0, 2e-4, 0.005]])
+    plant = tt.Plant(tt.RigidBody(0.5, J, (0, 0, 1)), forces=G + [tt.QuadraticDrag(0.1)],
+                     disturbance=tt.disturbances.Constant((0.1, -0.2, 0.05), (1e-3, 0, -2e-3)))
+    J_inv = jnp.linalg.inv(plant.body.inertia)
+    for _ in range(5):
+        s = tt.State(jnp.asarray(rng.normal(size=3)), jnp.asarray(rng.normal(size=3)),
+                     jnp.asarray(so3.random_rotation(rng)), jnp.asarray(rng.normal(size=3) * 3))
+        thrust, tau = rng.uniform(1, 10), jnp.asarray(rng.normal(size=3) * 0.01)
+        d, dw = plant.disturbance(0.0, s)
+        a = S._plant_rhs(plant, J_inv, s, thrust, tau, d, dw)
+        b = plant_derivative(plant, 0.0, s, thrust, tau)
+        for x, y in zip(a, b):
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+
+
+def test_stack_and_batch_inputs_are_validated():
+    ctrl = _ctrl()
+    with pytest.raises(tt.ParameterError, match=r"states0.R\[1\]"):
+        bad = _states(2)
+        bad[1] = bad[1]._replace(R=2 * np.eye(3))
+        simulate_batch(ctrl, bad, t_final=0.1, dt=1e-3)
+    with pytest.raises(tt.ParameterError, match="batch size"):
+        simulate_batch(ctrl, _states(2), t_final=0.1, dt=1e-3,
+                       params=batch_gains(ctrl, kp=[1, 2, 3], kd=1, k1=1, k2=1))
+    with pytest.raises(tt.ParameterError, match=r"kp/kd\[case 1\]|kp\[case 1\]"):
+        batch_gains(ctrl, kp=[1.0, -1.0], kd=1.0, k1=1.0, k2=1.0)
+    with pytest.raises(tt.ParameterError, match=r"plants\[1\]"):
+        stack([tt.Plant(quadrotor(), forces=G), tt.Plant(quadrotor(), forces=G + [tt.QuadraticDrag(0.1)])], "plants")
+    with pytest.raises(tt.ParameterError, match="nothing varies"):
+        simulate_batch(ctrl, _states(1)[0], t_final=0.1, dt=1e-3)
