@@ -18,6 +18,7 @@ from .laws import Backstepping, Ext, Heading, Observer, Redesign, law  # noqa: E
 from .plant import Limits, Plant  # noqa: E402
 from .result import SimResult  # noqa: E402
 from .simulate import simulate  # noqa: E402
+from .batch import simulate_batch  # noqa: E402
 
 __version__ = "0.1.0"
 
