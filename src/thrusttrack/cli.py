@@ -223,13 +223,9 @@ def _table(scn, summary: dict, dest: str, wall: float, n_steps: int) -> str:
 
 
 def _clean_json(x):
-    if isinstance(x, dict):
-        return {k: _clean_json(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean_json(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
+    from .result import jsonable
+
+    return jsonable(x)
 
 
 # ----------------------------------------------------------------------------

@@ -193,15 +193,9 @@ def _cell(x) -> str:
 
 
 def _clean(x):
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, (np.floating, np.integer)):
-        return _clean(x.item())
-    return x
+    from .result import jsonable
+
+    return jsonable(x)
 
 
 def _row(name: str, res, settle_tol: float, rms_from: float) -> dict:

@@ -12,7 +12,7 @@ import numpy as np
 
 from .errors import Status
 
-__all__ = ["SimResult", "monotone_violation"]
+__all__ = ["SimResult", "monotone_violation", "jsonable"]
 
 _SERIES = ("t", "p", "v", "R", "w", "u", "u_dot", "thrust", "torque", "torque_cmd", "thrust_ddot",
            "V", "W", "heading_error", "V_heading", "p_d", "v_d", "delta", "delta_w")
@@ -188,7 +188,7 @@ class SimResult:
 
     def to_json(self, path, **summary_kw) -> None:
         with open(path, "w") as fh:
-            json.dump(_jsonable(self.summary(**summary_kw)), fh, indent=2)
+            json.dump(jsonable(self.summary(**summary_kw)), fh, indent=2)
 
     def plot(self, out_dir=None, *, prefix: str = "", title: str | None = None, show: bool = False):
         """Draw the paper's figures (3-D path; velocities, inputs and V). Returns the figures,
@@ -205,11 +205,15 @@ class SimResult:
         return figs
 
 
-def _jsonable(x):
+def jsonable(x):
+    """A copy of ``x`` that ``json.dump`` writes as standard JSON: NaN/inf → null,
+    NumPy scalars → Python numbers (used by every JSON the project writes)."""
     if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
+        return {k: jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
+        return jsonable(x.item())
     if isinstance(x, float) and not np.isfinite(x):
         return None
     return x

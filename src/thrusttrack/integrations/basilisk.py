@@ -58,7 +58,7 @@ from ..errors import ParameterError
 from ..laws.backstepping import Ext
 from ..plant import Limits, Plant, apply_limits
 from ..result import SimResult
-from ..simulate import _spec, default_plant
+from ..simulate import _chunks, _spec, default_plant
 
 __all__ = ["TrackingModule", "BasiliskRun", "build", "simulate", "run_scenario",
            "mrp_to_R", "R_to_mrp", "DEFAULT_CONTROL_RATE"]
@@ -446,14 +446,6 @@ def build(controller, state0, *, dt, control_rate, plant: Plant | None = None, l
     sim.AddModelToTask(task, mod, 200)
     sim.AddModelToTask(task, eff, 100)
     return BasiliskRun(sim=sim, task=task, spacecraft=sc, effector=eff, module=mod, step_ns=step_ns)
-
-
-def _chunks(n_records: int, target: int = 20) -> int:
-    best = 1
-    for d in range(1, min(n_records, 4 * target) + 1):
-        if n_records % d == 0 and abs(d - target) < abs(best - target):
-            best = d
-    return best
 
 
 def simulate(controller, state0, *, t_final, dt, control_rate=DEFAULT_CONTROL_RATE, plant: Plant | None = None,
