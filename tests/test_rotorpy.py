@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 import thrusttrack as tt
-from thrusttrack import so3
 
 HAVE_ROTORPY = importlib.util.find_spec("rotorpy") is not None
 needs_rotorpy = pytest.mark.skipif(not HAVE_ROTORPY, reason="RotorPy is not installed (pip install thrusttrack[rotorpy])")

@@ -323,8 +323,9 @@ class RotorPyController:
 
     ``RotorPyController(quad_params)`` designs its gains from the vehicle (mass,
     motor time constant τ_m and the sample rate; see :func:`thrusttrack.gains.fastest`),
-    models RotorPy's rotor drag as a known force, estimates the rest of the force
-    (wind, model error) with a momentum observer, compensates the motor lag, and
+    models RotorPy's rotor drag as a known force and torque, estimates the rest of the
+    force (wind, model error) with a momentum observer fed the measured rotor thrust,
+    compensates the motor lag, keeps the attitude first when the rotors saturate, and
     flies the corrected backstepping law. Build the ``Multirotor`` with
     ``control_abstraction=ctrl.control_abstraction`` and the ``Environment`` with
     ``sim_rate=sample_rate``.
@@ -335,9 +336,10 @@ class RotorPyController:
     controller : a thrusttrack controller to fly instead of the designed one
         (``Backstepping``, ``SE3``, ``Projection``; its trajectory is not used: the
         reference comes from RotorPy's flat outputs)
-    bandwidth : rad/s of the position loop; None: the largest whose linearised hover
-        loop (lag, sample-and-hold, compensation and observer included) is damped
-        ≥ ``min_damping``
+    bandwidth : rad/s of the position loop; None: ``bandwidth_fraction`` × the largest
+        whose linearised hover loop (lag, sample-and-hold, compensation and observer
+        included) is damped ≥ ``min_damping`` (0.6 × 9.9 = 5.94 rad/s for the Crazyflie:
+        the fraction leaves rotor headroom for large initial errors, docs/rotorpy.md)
     damping : position-loop damping ratio;  level_ratio : k1/ω = k2/ω
     observer : estimate the unknown force (True), or not (False), or a tt.Observer
     observer_ratio : observer gain L = observer_ratio·ω (1/s) when ``observer`` is True
@@ -352,6 +354,9 @@ class RotorPyController:
     control_abstraction : "cmd_motor_speeds" (default), "cmd_motor_thrusts" or "cmd_ctbm"
         (all three carry the same, lag-compensated command)
     min_damping : for the automatic bandwidth, and the threshold of the warning
+    thrust_feedback : feed the observer the thrust of the measured rotor speeds
+        (``state['rotor_speeds']``, required) instead of the law's u
+    bandwidth_fraction : in (0, 1], see ``bandwidth``
 
     Attributes
     ----------
