@@ -20,6 +20,10 @@ What the loop does not do again (docs/benchmarks.md, "profile"):
   (``optimization_barrier``) so that XLA cannot re-evaluate its sines inside the
   law's wide, batched fusions;
 * the plant uses J⁻¹ computed once per run instead of a 3×3 solve per stage;
+* a record is packed into one vector inside the loop over the steps of its interval,
+  so the loop that writes the series holds two operations (XLA's CPU runtime runs a
+  loop body with many operations and any large buffer concurrently, at ~40 µs per
+  record); record_every ≥ 2 is therefore much cheaper than 1;
 * with ``RunSpec(records=False, summary=True)`` nothing with a time axis is kept:
   the summary (errors, thrust, V monotone, settle time) is accumulated in the carry.
 """
@@ -267,35 +271,74 @@ def run(law_fn, params, traj, plant, state0: State, ext0: Ext, t0, dt, spec: Run
 
     advance_one = sample if sampled else step
     per_record = spec.record_every
+    carry0 = ((X0, jnp.asarray(True), jnp.asarray(jnp.nan, dtype=jnp.float64), _reference(traj, t0)),
+              _summary_init() if spec.summary else None, jnp.zeros((), jnp.int32))
 
     # Loop indices are counters in the carry, never ``xs`` arrays: a scan over
     # jnp.arange(n) made XLA copy the whole index array every iteration (+4 µs/step at
     # n = 10⁴, docs/benchmarks.md).
-    def block(carry, _):
+    def block_summary(carry, _):
+        """One record interval without series: every buffer in this body is small."""
         inner, acc, r = carry
         X, alive = inner[0], inner[1]
         k0 = r * per_record
         inner, (t, ref, cmd, diag, applied) = advance_one(inner, k0)
-        rec = _record_dict(t, X, ref, cmd, diag, applied)
         if per_record > 1:
             inner = jax.lax.fori_loop(1, per_record, lambda i, c: advance_one(c, k0 + i)[0], inner,
                                       unroll=spec.unroll)
         if spec.summary:
-            acc = _summary_update(acc, rec, alive, settle_tol)
-        return (inner, acc, r + 1), (rec if spec.records else None)
+            acc = _summary_update(acc, _record_dict(t, X, ref, cmd, diag, applied), alive, settle_tol)
+        return (inner, acc, r + 1), None
 
-    carry0 = ((X0, jnp.asarray(True), jnp.asarray(jnp.nan, dtype=jnp.float64), _reference(traj, t0)),
-              _summary_init() if spec.summary else None, jnp.zeros((), jnp.int32))
+    # With series, the record of the interval's first step is packed into one small
+    # vector inside the loop over its steps; the loop that writes the series then has
+    # two operations. XLA's CPU runtime runs a loop body that has more than a few
+    # operations and any buffer over 512 bytes (the series) concurrently on its thread
+    # pool, which cost ~40 µs per record with ~150 operations (docs/benchmarks.md).
+    def first_record():
+        _, (t, ref, cmd, diag, applied) = advance_one(carry0[0], 0)
+        return _record_dict(t, X0, ref, cmd, diag, applied)
+
+    template = jax.eval_shape(first_record)
+    leaves_t, rec_td = jax.tree.flatten(template)
+    sizes = [int(np.prod(lf.shape)) for lf in leaves_t]
+
+    def pack(rec):
+        return jnp.concatenate([jnp.ravel(x).astype(jnp.float64) for x in jax.tree.leaves(rec)])
+
+    def unpack(flat):  # (..., n) -> the record dict with leading axes (...)
+        parts = jnp.split(flat, np.cumsum(sizes)[:-1], axis=-1)
+        lead = flat.shape[:-1]
+        return jax.tree.unflatten(rec_td, [p.reshape(lead + lf.shape).astype(lf.dtype) for p, lf in zip(parts, leaves_t)])
+
+    def block_records(carry, _):
+        inner, acc, r = carry
+        k0 = r * per_record
+
+        def body(i, c):
+            inner, acc, packed = c
+            X, alive = inner[0], inner[1]
+            inner, (t, ref, cmd, diag, applied) = advance_one(inner, k0 + i)
+            rec = _record_dict(t, X, ref, cmd, diag, applied)
+            first = i == 0
+            if spec.summary:
+                acc = _summary_update(acc, rec, alive & first, settle_tol)
+            return inner, acc, jnp.where(first, pack(rec), packed)
+
+        inner, acc, packed = jax.lax.fori_loop(0, per_record, body, (inner, acc, jnp.zeros(sum(sizes))),
+                                               unroll=spec.unroll)
+        return (inner, acc, r + 1), packed
+
     outer_unroll = spec.unroll if per_record == 1 else 1
-    ((Xf, alive, t_fail, _), acc, _), recs = jax.lax.scan(block, carry0, None, length=spec.n_records,
-                                                          unroll=outer_unroll)
+    ((Xf, alive, t_fail, _), acc, _), recs = jax.lax.scan(block_records if spec.records else block_summary, carry0,
+                                                          None, length=spec.n_records, unroll=outer_unroll)
     t_end = t0 + spec.n_records * steps_per_record * dt
     ref_end = _reference(traj, t_end)
     _, (cmd, diag, applied) = stage(t_end, Xf, ref_end)
     last = _record_dict(t_end, Xf, ref_end, cmd, diag, applied)
     out = {}
     if spec.records:
-        out = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]], axis=0), recs, last)
+        out = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]], axis=0), unpack(recs), last)
     if spec.summary:
         acc = _summary_update(acc, last, alive, settle_tol)
         out["summary"] = _summary_final(acc, alive, t_fail, t0, steps_per_record * dt)
