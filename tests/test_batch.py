@@ -111,8 +111,8 @@ def test_disturbance_seeds_on_the_controllers_model():
 
 @pytest.mark.slow  # ~15–40 s: the robust law compiles slowly (docs/benchmarks.md)
 def test_robust_law_with_heading_batch_equals_single_runs():
-    """The general (linearised) path of the law and the heading law under vmap; RK4 with
-    its stages folded into a loop (the option that halves the compile time)."""
+    """The law's linearised path (drag), the redesign and the heading law under vmap; RK4
+    with its stages folded into a loop (the option that halves the compile time)."""
     ctrl = _ctrl(forces=G + [tt.QuadraticDrag(0.15)],
                  redesign=tt.Redesign(eta=(0.3, 0.3, 0.3, 1e-3), eps=(0.05, 0.05, 0.05, 0.05)),
                  heading=tt.Heading(kphi=4, ks=4))
