@@ -16,12 +16,11 @@ from _physics import quadrotor
 S = sys.modules["thrusttrack.simulate"]  # the module (tt.simulate is the function)
 
 # Tolerance of "batch == loop". Both run the same jaxpr; only XLA's code for the
-# vmapped program differs (other fusion and vector order, J⁻¹·x vs J⁻¹·x in a batched
-# dot), so each operation may round differently, by ~1e-16 relative. The closed loop is
-# exponentially stable, so such differences do not grow: over these runs the largest
-# difference measured is ~1e-14 relative to the size of each series. RTOL = 1e-10 is
-# four orders above that and eight below any modelling effect (a 1e-3 change of a gain
-# moves the states by ~1e-5 relative within 0.3 s).
+# vmapped program differs (other fusions, vector order, batched dots), so operations may
+# round differently, by ~1e-16 relative. The closed loop is exponentially stable, so such
+# differences do not grow: over these tests the largest difference measured is 4e-15 of
+# the size of each series. RTOL = 1e-10 is 2·10⁴ above that and 3·10⁶ below a real
+# change (kp × (1 + 1e-3) moves the series by 3e-4 of their size within the 0.2 s).
 RTOL, ATOL = 1e-10, 1e-13
 
 G = [tt.Gravity(9.81)]
