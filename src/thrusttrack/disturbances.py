@@ -119,7 +119,7 @@ def _check_band(field: str, band) -> tuple[float, float]:
     return lo, hi
 
 
-@pytree_dataclass(meta=("band", "seed", "n_modes"))
+@pytree_dataclass(meta=("n_modes",))
 class BandLimited:
     """Band-limited random force (and torque): a random-phase multisine in ``band`` (Hz),
     drawn from ``seed``, with RMS ``rms``·bound before a smooth radial saturation that
@@ -177,7 +177,7 @@ class BandLimited:
 
 
 
-@pytree_dataclass(meta=("gust_band", "seed"))
+@pytree_dataclass
 class Wind:
     """Wind acting through quadratic drag on the airspeed v − w(t).
 
