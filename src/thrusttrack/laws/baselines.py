@@ -40,7 +40,7 @@ from ..body import RigidBody, validate_state
 from ..errors import ParameterError
 from ..forces import check_forces, total_force, total_torque
 from .backstepping import Command, Diagnostics, Ext, _taylor
-from .controller import default_heading_axis
+from .controller import heading_axis_for
 from .heading import heading_error
 
 __all__ = ["SE3", "Projection", "SE3Params", "ProjectionParams", "se3_law", "projection_law", "desired_frame"]
@@ -204,14 +204,7 @@ class _Baseline:
         self.forces = check_forces("forces", forces)
         self.torques = check_forces("torques", torques)
         e = np.asarray(body.thrust_axis)
-        if heading_axis is None:
-            bax = default_heading_axis(e)
-        else:
-            bax = finite_array("heading_axis", heading_axis, (3,))
-            bax = bax - (bax @ e) * e
-            if not np.linalg.norm(bax) > 1e-6:
-                raise ParameterError("heading_axis", "must not be parallel to the thrust axis", heading_axis)
-            bax = bax / np.linalg.norm(bax)
+        bax = heading_axis_for(e, heading_axis)
         wt = finite_scalar("thrust_bandwidth", thrust_bandwidth, positive=True)
         return dict(mass=jnp.asarray(float(body.mass)), inertia=jnp.asarray(body.inertia), e=jnp.asarray(e),
                     b=jnp.asarray(bax), kR=jnp.asarray(per_axis("kR", kR, positive=True)),

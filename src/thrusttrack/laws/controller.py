@@ -57,6 +57,17 @@ def default_heading_axis(e) -> np.ndarray:
     return b / np.linalg.norm(b)
 
 
+def heading_axis_for(e, heading_axis=None) -> np.ndarray:
+    """The body heading axis: the given one made ⟂ e and unit, or the default."""
+    if heading_axis is None:
+        return default_heading_axis(e)
+    b = finite_array("heading_axis", heading_axis, (3,))
+    b = b - (b @ e) * e
+    if not np.linalg.norm(b) > 1e-6:
+        raise ParameterError("heading_axis", "must not be parallel to the thrust axis", heading_axis)
+    return b / np.linalg.norm(b)
+
+
 @dataclasses.dataclass(frozen=True)
 class Evaluation:
     """One evaluation of the law (host arrays). Units: N·m, N/s², N, N/s."""
@@ -137,14 +148,7 @@ class Backstepping:
         K = gain_matrix(kp, kd)
         P, Qm = lyapunov_P(K, m, Q)
         e = np.asarray(body.thrust_axis)
-        if heading_axis is None:
-            b = default_heading_axis(e)
-        else:
-            b = finite_array("heading_axis", heading_axis, (3,))
-            b = b - (b @ e) * e
-            if not np.linalg.norm(b) > 1e-6:
-                raise ParameterError("heading_axis", "must not be parallel to the thrust axis", heading_axis)
-            b = b / np.linalg.norm(b)
+        b = heading_axis_for(e, heading_axis)
         closed = all(getattr(f, "constant", False) for f in forces) and redesign is None
         self.body = body
         self.trajectory = trajectory
