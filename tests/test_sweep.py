@@ -1,6 +1,7 @@
 """Robustness sweeps: reproducible, replayable, crash-safe (SIGKILL and resume)."""
 
 import contextlib
+import dataclasses
 import io
 import os
 import signal
@@ -68,6 +69,32 @@ def test_without_thrust_limits_reversal_is_counted():
     assert s["thrust_reversed_fraction"] > 0.0
     assert s["converged_fraction"] < 1.0  # a reversed thrust is not convergence
     assert s["nonfinite_count"] == 0
+
+
+def test_disturbed_sweep_draws_per_case_and_replays(tmp_path):
+    """--disturbance > 0: every case gets its own seeded band-limited force, the chunking does
+    not change the draws, the force really acts (from small starts that settle to < 1 mm in
+    4 s without it, it leaves errors of centimetres), and a case replayed alone meets the
+    same force."""
+    scn = _scn()
+    small = dict(max_attitude_deg=5.0, position_error=0.05, velocity_error=0.05)
+    spec = sweep.SweepSpec(n=8, seed=3, chunk=4, disturbance=0.5, **small)
+    a = sweep.run_sweep(scn, spec, str(tmp_path / "a"))
+    b = sweep.run_sweep(scn, dataclasses.replace(spec, chunk=8), str(tmp_path / "b"))
+    for k in a.rows:
+        np.testing.assert_allclose(a.rows[k], b.rows[k], rtol=1e-12, atol=1e-15)
+    seeds = {int(sweep.sample_case(scn.setup, spec, i)[1].seed) for i in range(spec.n)}
+    assert len(seeds) == spec.n
+    calm = sweep.run_sweep(scn, dataclasses.replace(spec, disturbance=0.0), str(tmp_path / "c"))
+    assert a.summary()["nonfinite_count"] == 0
+    # the same initial states: the force is drawn after the state of each case
+    np.testing.assert_array_equal(a.rows["pos0_error"], calm.rows["pos0_error"])
+    assert np.all(calm.rows["final_error"] < 1e-3)
+    assert np.all(a.rows["final_error"] > 20 * calm.rows["final_error"])
+    assert np.all(a.rows["final_error"] > 0.01)
+    i = int(np.argmax(a.rows["final_error"]))
+    alone = sweep.replay(scn, spec, int(a.rows["index"][i]))
+    assert alone.position_error[-1] == pytest.approx(a.rows["final_error"][i], rel=1e-6)
 
 
 def test_a_different_sweep_in_the_same_store_is_refused(tmp_path):
