@@ -17,7 +17,7 @@ from .forces import (ConstantForce, ForceFunction, Gravity, LinearDrag,  # noqa:
 from .laws import Backstepping, Ext, Heading, Observer, Redesign, law  # noqa: E402
 from .plant import Limits, Plant  # noqa: E402
 from .result import SimResult  # noqa: E402
-from .simulate import simulate  # noqa: E402
+from .simulate import clear_caches, simulate  # noqa: E402
 from .batch import simulate_batch  # noqa: E402
 
 __version__ = "0.1.0"
@@ -26,5 +26,6 @@ __all__ = [
     "so3", "trajectories", "disturbances", "RigidBody", "State", "validate_state", "ParameterError", "Status",
     "Gravity", "ConstantForce", "LinearDrag", "QuadraticDrag", "ForceFunction", "TorqueFunction",
     "Backstepping", "Ext", "Heading", "Observer", "Redesign", "law", "Limits", "Plant", "SimResult", "simulate",
+    "simulate_batch", "clear_caches",
 ]
 from . import scenarios  # noqa: E402,F401  (tt.scenarios.load("quadrotor"))

@@ -47,7 +47,7 @@ from .laws.backstepping import Ext
 from .plant import Plant, apply_limits, disturbance_at
 from .result import SimResult
 
-__all__ = ["simulate", "run", "default_plant", "RunSpec", "compiled_run", "SUMMARY_FIELDS"]
+__all__ = ["simulate", "run", "default_plant", "RunSpec", "compiled_run", "clear_caches", "SUMMARY_FIELDS"]
 
 
 class RunSpec(NamedTuple):
@@ -348,6 +348,45 @@ def run(law_fn, params, traj, plant, state0: State, ext0: Ext, t0, dt, spec: Run
 _run_jit = jax.jit(run, static_argnames=("law_fn", "spec"))
 _COMPILED: dict = {}
 
+# How many compiled programs ``compiled_run`` keeps. A program is not only memory: XLA's
+# CPU runtime maps every kernel's code separately, ~600 memory maps for the nominal
+# closed loop and several thousand for the robust one, and Linux refuses a process more
+# than vm.max_map_count (65 530 by default) — past it the next compile crashes the
+# process (a segmentation fault, not an error). So the cache is a bounded LRU, and it
+# also gives programs back when the process nears that limit (docs/reliability.md).
+MAX_COMPILED = 24
+MAP_BUDGET = 0.5   # evict (oldest first) while the process holds more than this fraction of the limit
+
+
+def _map_count() -> tuple[int, int] | None:
+    """(memory maps held by this process, vm.max_map_count), or None where unknown (not Linux)."""
+    try:
+        with open("/proc/sys/vm/max_map_count", "rb") as fh:
+            limit = int(fh.read())
+        with open("/proc/self/maps", "rb") as fh:
+            held = sum(1 for _ in fh)
+    except (OSError, ValueError):
+        return None
+    return held, limit
+
+
+def _evict(cache: dict, fn, keep: int) -> None:
+    """Drop the oldest entries of ``cache`` down to ``keep``, and JAX's own references to
+    the programs of ``fn`` (the ones still in ``cache`` stay alive through it)."""
+    if len(cache) <= keep:
+        return
+    while len(cache) > keep:
+        cache.pop(next(iter(cache)))
+    fn.clear_cache()
+
+
+def _bound(cache: dict, fn) -> None:
+    _evict(cache, fn, MAX_COMPILED - 1)
+    mc = _map_count()
+    while cache and mc is not None and mc[0] > MAP_BUDGET * mc[1]:
+        _evict(cache, fn, len(cache) // 2)
+        mc = _map_count()
+
 
 def _signature(args):
     leaves, treedef = jax.tree.flatten(args)
@@ -362,11 +401,33 @@ def compiled_run(law_fn, spec, args, fn=_run_jit, cache=_COMPILED, **static):
     """
     key = (fn, law_fn, spec, tuple(sorted(static.items())), _signature(args))
     if key in cache:
+        cache[key] = cache.pop(key)  # most recently used last
         return cache[key], 0.0
+    _bound(cache, fn)
     tic = time.perf_counter()
     compiled = fn.lower(law_fn, *args, spec=spec, **static).compile()
     cache[key] = compiled
     return compiled, time.perf_counter() - tic
+
+
+def clear_caches() -> None:
+    """Give back every compiled program thrusttrack and JAX hold in this process.
+
+    The next run compiles again (or loads from the persistent cache). For long-lived
+    processes (notebooks, services) that compile many different shapes or options.
+    """
+    import gc
+    import sys
+
+    _COMPILED.clear()
+    for name in ("thrusttrack.sweep", "thrusttrack.gains", "thrusttrack.laws.baselines"):
+        mod = sys.modules.get(name)
+        for attr in ("_BATCH_RUN", "_JAC_CACHE", "_INITIAL"):
+            d = getattr(mod, attr, None) if mod is not None else None
+            if isinstance(d, dict):
+                d.clear()
+    jax.clear_caches()
+    gc.collect()
 
 
 def _spec(t0, t_final, dt, control_rate, record_every) -> tuple[RunSpec, float]:
