@@ -420,9 +420,9 @@ def clear_caches() -> None:
     import sys
 
     _COMPILED.clear()
-    for name in ("thrusttrack.sweep", "thrusttrack.gains", "thrusttrack.laws.baselines"):
+    for name in ("thrusttrack.gains", "thrusttrack.laws.baselines"):
         mod = sys.modules.get(name)
-        for attr in ("_BATCH_RUN", "_JAC_CACHE", "_INITIAL"):
+        for attr in ("_JAC_CACHE", "_INITIAL"):
             d = getattr(mod, attr, None) if mod is not None else None
             if isinstance(d, dict):
                 d.clear()

@@ -2,8 +2,8 @@
 
 A sweep samples N initial conditions around a scenario (attitude uniform on SO(3) or
 within a maximum angle, position and velocity errors uniform in balls of stated radii,
-optionally a band-limited unknown force per case), runs them batched (``vmap`` over
-the same closed-loop ``run`` as :func:`thrusttrack.simulate`), and reduces each run to
+optionally a band-limited unknown force per case), runs them batched
+(:func:`thrusttrack.simulate_batch`, ``vmap`` over the closed loop of :func:`thrusttrack.simulate`), and reduces each run to
 a row of summaries: final and maximum position error, minimum and final thrust, time
 at the thrust limits, non-finite flag and failure time.
 
@@ -27,19 +27,17 @@ import os
 import tempfile
 from typing import Callable
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from . import so3
 from ._validate import finite_scalar
+from .batch import simulate_batch
 from .body import State
 from .disturbances import BandLimited, Sum
 from .errors import ParameterError
-from .laws.backstepping import Ext
-from .laws.controller import _initial_ext
 from .plant import Plant
-from .simulate import RunSpec, _spec, run
+from .simulate import _spec
 
 __all__ = ["SweepSpec", "SweepResult", "sample_case", "run_sweep", "replay", "load_results"]
 
@@ -117,27 +115,11 @@ def _plant_for(plant: Plant, dist):
     return Plant(body=plant.body, forces=plant.forces, torques=plant.torques, disturbance=d, limits=plant.limits)
 
 
-def _sim_spec(setup) -> tuple[RunSpec, float, float]:
+def _record_every(setup) -> int:
+    """Records per run kept to ≤ MAX_RECORDS (the rows need the series, not every step)."""
     sim = dict(setup.sim)
-    t_final, dt = float(sim["t_final"]), float(sim["dt"])
-    rate = sim.get("control_rate")
-    spec, dt = _spec(0.0, t_final, dt, rate, 1)
-    units = spec.n_records  # with record_every = 1
-    every = max(1, -(-units // MAX_RECORDS))
-    spec, dt = _spec(0.0, t_final, dt, rate, every)
-    return spec, dt, t_final
-
-
-_BATCH_RUN: dict = {}
-
-
-def _batched(law_fn, spec: RunSpec, batched_plant: bool):
-    key = (law_fn, spec, batched_plant)
-    if key not in _BATCH_RUN:
-        f = jax.vmap(lambda params, traj, plant, s0, e0, t0, dt: run(law_fn, params, traj, plant, s0, e0, t0, dt, spec),
-                     in_axes=(None, None, 0 if batched_plant else None, 0, 0, None, None))
-        _BATCH_RUN[key] = jax.jit(f)
-    return _BATCH_RUN[key]
+    spec, _ = _spec(0.0, float(sim["t_final"]), float(sim["dt"]), sim.get("control_rate"), 1)
+    return max(1, -(-spec.n_records // MAX_RECORDS))
 
 
 def _tilt_deg(params, traj, state):
@@ -158,18 +140,12 @@ def run_chunk(setup, spec: SweepSpec, k: int) -> dict:
     real = idx < spec.n
     cases = [sample_case(setup, spec, int(i) if r else lo) for i, r in zip(idx, real)]  # pad with case lo
     ctrl, plant = setup.controller, setup.plant
-    rspec, dt, t_final = _sim_spec(setup)
-    states = jax.tree.map(lambda *a: jnp.asarray(np.stack(a)), *[c[0] for c in cases])
-    ext0 = jax.vmap(lambda s: _initial_ext(ctrl.params, ctrl.trajectory, jnp.asarray(0.0), s))(states)
-    batched_plant = spec.disturbance > 0
-    if batched_plant:
-        plants = [_plant_for(plant, c[1]) for c in cases]
-        plant_arg = jax.tree.map(lambda *a: jnp.stack([jnp.asarray(x) for x in a]), *plants)
-    else:
-        plant_arg = plant
-    f = _batched(ctrl.law, rspec, batched_plant)
-    recs, alive, t_fail = f(ctrl.params, ctrl.trajectory, plant_arg, states, ext0, jnp.asarray(0.0), jnp.asarray(dt))
-    recs = jax.tree.map(np.asarray, recs)
+    sim = dict(setup.sim)
+    t_final = float(sim["t_final"])
+    plants = [_plant_for(plant, c[1]) for c in cases] if spec.disturbance > 0 else plant
+    res = simulate_batch(ctrl, [c[0] for c in cases], plants=plants, t_final=t_final, dt=float(sim["dt"]),
+                         control_rate=sim.get("control_rate"), record_every=_record_every(setup))
+    recs, alive, t_fail = res.records, res.alive, res.t_fail
     alive, t_fail = np.asarray(alive), np.asarray(t_fail)
     err = np.linalg.norm(recs["p"] - recs["p_d"], axis=-1)  # (B, T)
     t = recs["t"][0]
