@@ -20,3 +20,14 @@ def _bounded_memory_maps():
     mc = _map_count()
     if mc is not None and mc[0] > mc[1] // 3:
         clear_caches()
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _private_compilation_cache(tmp_path_factory):
+    """The CLI turns JAX's persistent compilation cache on (in the user's cache folder) when
+    called in-process; the tests keep theirs in a folder of the session instead."""
+    import os
+
+    if "THRUSTTRACK_CACHE_DIR" not in os.environ:
+        os.environ["THRUSTTRACK_CACHE_DIR"] = str(tmp_path_factory.mktemp("jax-cache"))
+    yield
