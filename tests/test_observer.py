@@ -158,6 +158,33 @@ def test_estimate_is_a_first_order_filter_of_the_disturbance():
         np.testing.assert_allclose(rate, L[i], rtol=1e-6)
 
 
+def test_torque_estimate_under_saturation_needs_the_delivered_torque():
+    """With the torque saturating (30° tilt, |τ_i| ≤ 10 mN·m), a torque observer that integrates
+    the delivered clip(τ, ±τ_max) still sees only δ_ω: d̂_ω(t) = δ_ω(1 − e^(−L_ω t)) to the
+    integrator's accuracy (7e-13 of ‖δ_ω‖ measured). Integrating the commanded τ instead reads
+    the saturation deficit as a disturbance torque (~2000 ‖δ_ω‖ measured), the law asks for
+    ever more torque, and the vehicle is lost (9.7 m off after 3 s, against 9 cm)."""
+    traj = tt.trajectories.Hover((0, 0, 1))
+    Lw, tmax = 4.0, 0.01
+    dw = np.array([2e-3, -1e-3, 5e-4])
+    s0 = tt.State(np.array([0.0, 0.0, 1.0]), np.zeros(3), np.asarray(tt.so3.rot_x(np.radians(30))), np.zeros(3))
+    lim = tt.Limits(torque_max=tmax)
+    dist = tt.disturbances.Constant(np.zeros(3), torque=dw)
+    errs, res = {}, {}
+    for name, obs in (("delivered", tt.Observer(gain=5.0, torque_gain=Lw, torque_max=tmax)),
+                      ("commanded", tt.Observer(gain=5.0, torque_gain=Lw))):
+        ctrl = tt.Backstepping(quadrotor(), traj, forces=[tt.Gravity(9.81)], **GAINS, observer=obs)
+        r = res[name] = tt.simulate(ctrl, s0, t_final=3.0, dt=1e-3, record_every=10, limits=lim, disturbance=dist)
+        assert r.dw_hat is not None and r.dw_hat.shape == (len(r.t), 3)
+        assert max(r.saturation()["torque"]) > 0.2, name  # the torque really saturates
+        pred = dw * (1.0 - np.exp(-Lw * r.t))[:, None]
+        errs[name] = np.max(np.abs(r.dw_hat - pred)) / np.linalg.norm(dw)
+    assert res["delivered"].ok
+    assert errs["delivered"] < 1e-9, errs
+    assert errs["commanded"] > 10.0, errs
+    assert res["commanded"].position_error[-1] > 10 * res["delivered"].position_error[-1]
+
+
 def _circle_run(ctrl, d, t_final=20.0):
     traj = ctrl.trajectory
     ref0 = np.asarray(traj.derivatives(0.0))
@@ -199,6 +226,10 @@ def test_observer_validation():
         tt.Observer(gain=[1.0, 2.0])
     with pytest.raises(tt.ParameterError, match="Observer.torque_gain"):
         tt.Observer(gain=1.0, torque_gain=-1.0)
+    with pytest.raises(tt.ParameterError, match="Observer.torque_max"):
+        tt.Observer(gain=1.0, torque_gain=1.0, torque_max=0.0)
+    with pytest.raises(tt.ParameterError, match="Observer.torque_max"):
+        tt.Observer(gain=1.0, torque_max=0.01)  # nothing to bound without a torque estimate
     traj = tt.trajectories.Hover()
     with pytest.raises(tt.ParameterError, match="observer"):
         tt.Backstepping(quadrotor(), traj, forces=[tt.Gravity()], **GAINS, observer=5.0)

@@ -16,6 +16,7 @@ __all__ = ["SimResult", "monotone_violation", "jsonable"]
 
 _SERIES = ("t", "p", "v", "R", "w", "u", "u_dot", "thrust", "torque", "torque_cmd", "thrust_ddot",
            "V", "W", "heading_error", "V_heading", "p_d", "v_d", "delta", "delta_w")
+_OPTIONAL = ("d_hat", "dw_hat")  # present with a disturbance observer
 
 
 def monotone_violation(V: np.ndarray, rtol: float = 1e-9, atol: float = 0.0) -> float:
@@ -34,7 +35,8 @@ class SimResult:
     body rad/s; u, u_dot (N,) the thrust states N, N/s; thrust (N,) the applied thrust;
     torque (N, 3) the applied (saturated) torque, torque_cmd the commanded one, N·m;
     thrust_ddot (N,) ü N/s²; V, W (N,) Lyapunov function and decrease rate;
-    heading_error (N,) rad; V_heading (N,); delta, delta_w the true disturbance.
+    heading_error (N,) rad; V_heading (N,); delta, delta_w the true disturbance;
+    d_hat, dw_hat (N, 3) the observer's estimates of them (None without an observer).
     status : Status; t_fail : time of the failure (nan if none).
     """
 
@@ -66,11 +68,13 @@ class SimResult:
     torque_max: np.ndarray | None = None
     thrust_range: tuple[float, float] | None = None
     meta: dict = dataclasses.field(default_factory=dict)
+    d_hat: np.ndarray | None = None
+    dw_hat: np.ndarray | None = None
 
     # -- construction --------------------------------------------------------
     @classmethod
     def from_records(cls, recs: dict, *, alive: bool, t_fail: float, plant=None, **kw) -> "SimResult":
-        arrs = {k: np.asarray(recs[k]) for k in _SERIES}
+        arrs = {k: np.asarray(recs[k]) for k in _SERIES + _OPTIONAL if k in recs}
         status = Status.OK
         if not alive:
             status = Status.NONFINITE
@@ -163,7 +167,9 @@ class SimResult:
 
     # -- export --------------------------------------------------------------
     def arrays(self) -> dict[str, np.ndarray]:
-        return {k: getattr(self, k) for k in _SERIES}
+        out = {k: getattr(self, k) for k in _SERIES}
+        out.update({k: getattr(self, k) for k in _OPTIONAL if getattr(self, k) is not None})
+        return out
 
     def to_npz(self, path) -> None:
         np.savez_compressed(path, **self.arrays(), status=np.asarray(self.status.name))

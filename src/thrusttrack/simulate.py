@@ -521,10 +521,23 @@ def simulate(controller, state0, *, t_final, dt, t0=0.0, ext0=None, plant: Plant
         obs = jax.tree.map(lambda a: a[-1], recs["obs"]) if "obs" in recs else None
         X = (State(recs["p"][-1], recs["v"][-1], recs["R"][-1], recs["w"][-1]), Ext(recs["u"][-1], recs["u_dot"][-1], obs))
     recs = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a], axis=0), *parts)
+    if "obs" in recs and getattr(params, "observer", None) is not None:
+        recs["d_hat"], recs["dw_hat"] = _estimates(params, recs)
     return SimResult.from_records(recs, alive=alive, t_fail=t_fail, plant=plant,
                                   compile_time=compile_time, run_time=run_time,
                                   dt=dt, control_rate=control_rate,
                                   meta={"thrust_axis": np.asarray(plant.body.thrust_axis).tolist()})
+
+
+def _estimates(params, recs):
+    """The observer's (d̂, d̂_ω) along the records, (N, 3) each, from its recorded state."""
+    from .laws.observer import ObserverState, estimate
+
+    obs = recs["obs"]
+    obs = obs if isinstance(obs, ObserverState) else ObserverState(*obs)
+    f = jax.vmap(lambda v, w, o: estimate(params.observer, params.mass, params.inertia, v, w, o))
+    d, dw = f(jnp.asarray(recs["v"]), jnp.asarray(recs["w"]), jax.tree.map(jnp.asarray, obs))
+    return np.asarray(d), np.asarray(dw)
 
 
 def _chunks(n_records: int, target: int = 20) -> int:

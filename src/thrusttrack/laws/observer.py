@@ -56,16 +56,30 @@ class Observer:
         (the discrete observer pole 1 − L·h must stay in (0, 1)).
     torque_gain : None, or float or (3,) > 0, 1/s
         L_ω, the bandwidth of the body-torque estimate; None: no torque estimate.
+    torque_max : None, or float or (3,) > 0, N·m
+        The actuators' torque bound per body axis, as the flight software knows it. The
+        torque observer must integrate the torque the actuators *deliver*: with a bound,
+        ζ̇ uses clip(τ, ±τ_max) instead of the law's τ. Without it, while the torque
+        saturates the deficit τ − clip(τ) is read as a disturbance torque (and the law,
+        adding d̂_ω to f_ω, asks for even more torque). Set it whenever the plant limits
+        the torque and the torque is estimated.
     """
 
     gain: object = 5.0
     torque_gain: object = None
+    torque_max: object = None
 
     def __post_init__(self):
         object.__setattr__(self, "gain", jnp.asarray(per_axis("Observer.gain", self.gain, positive=True)))
         if self.torque_gain is not None:
             object.__setattr__(self, "torque_gain",
                                jnp.asarray(per_axis("Observer.torque_gain", self.torque_gain, positive=True)))
+        if self.torque_max is not None:
+            if self.torque_gain is None:
+                raise ParameterError("Observer.torque_max", "only with a torque estimate (set torque_gain)",
+                                     self.torque_max)
+            object.__setattr__(self, "torque_max",
+                               jnp.asarray(per_axis("Observer.torque_max", self.torque_max, positive=True)))
 
     @property
     def estimate_torque(self) -> bool:
@@ -96,9 +110,11 @@ def estimate(observer: Observer, mass, inertia, v, w, obs: ObserverState):
 
 def rates(observer: Observer, inertia, w, g, f, d_hat, torque, f_w, dw_hat) -> ObserverState:
     """(ξ̇, ζ̇) for the thrust force g = Reu, known force f, known torque f_ω and the
-    torque τ the law applies (N, N·m)."""
+    torque τ the law commands (N, N·m); with ``torque_max``, the delivered clip(τ, ±τ_max)."""
     xi_dot = g + f + d_hat
     if observer.estimate_torque:
+        if observer.torque_max is not None:
+            torque = jnp.clip(torque, -observer.torque_max, observer.torque_max)
         zeta_dot = jnp.cross(inertia @ w, w) + torque + f_w + dw_hat
     else:
         zeta_dot = None
