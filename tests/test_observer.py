@@ -185,6 +185,25 @@ def test_torque_estimate_under_saturation_needs_the_delivered_torque():
     assert res["commanded"].position_error[-1] > 10 * res["delivered"].position_error[-1]
 
 
+def test_simulate_with_given_thrust_states_keeps_the_observer():
+    """ext0 as a pair starts the observer at d̂ = 0: the same run as the default start when the
+    pair is the default; an Ext passes its observer state on."""
+    traj = tt.trajectories.Hover((0, 0, 1))
+    ctrl = tt.Backstepping(quadrotor(), traj, forces=[tt.Gravity(9.81)], **GAINS, observer=tt.Observer(gain=3.0))
+    s0 = tt.State(np.array([0.2, 0.0, 1.0]), np.zeros(3), np.eye(3), np.zeros(3))
+    dist = tt.disturbances.Constant([0.1, 0.0, 0.0])
+    kw = dict(t_final=1.0, dt=1e-3, record_every=100, disturbance=dist)
+    ref = tt.simulate(ctrl, s0, **kw)
+    e0 = ctrl.initial_ext(0.0, s0)
+    pair = tt.simulate(ctrl, s0, ext0=(float(e0.u), float(e0.u_dot)), **kw)
+    np.testing.assert_array_equal(pair.p, ref.p)
+    np.testing.assert_array_equal(pair.d_hat, ref.d_hat)
+    full = tt.simulate(ctrl, s0, ext0=e0, **kw)  # an Ext carries its observer state
+    np.testing.assert_array_equal(full.d_hat, ref.d_hat)
+    # and the estimate is the first-order filter of the true force
+    assert ref.d_hat[-1, 0] == pytest.approx(0.1 * (1 - np.exp(-3.0 * 1.0)), rel=1e-9)
+
+
 def _circle_run(ctrl, d, t_final=20.0):
     traj = ctrl.trajectory
     ref0 = np.asarray(traj.derivatives(0.0))

@@ -465,7 +465,8 @@ def simulate(controller, state0, *, t_final, dt, t0=0.0, ext0=None, plant: Plant
     controller : a thrusttrack controller (``Backstepping`` or a baseline)
     state0 : State, the initial vehicle state
     t_final, dt : s. The horizon is rounded up to whole records.
-    ext0 : (u, u̇) initial thrust states; default ((Re)ᵀ g_d, 0) at t0
+    ext0 : (u, u̇) initial thrust states, or an Ext (with the observer state); default
+        ((Re)ᵀ g_d, 0) at t0. With an observer and a pair, the observer starts with d̂ = 0.
     plant : the truth; default the controller's own model with ``disturbance`` and ``limits``
     control_rate : Hz, sampled-data mode with the command held between samples
     record_every : record every k-th step (continuous) or sample (sampled)
@@ -492,10 +493,16 @@ def simulate(controller, state0, *, t_final, dt, t0=0.0, ext0=None, plant: Plant
         ext0 = controller.initial_ext(t0, state0)
     else:
         try:
-            u, ud = ext0
+            u, ud = (ext0.u, ext0.u_dot) if isinstance(ext0, Ext) else ext0
         except (TypeError, ValueError):
-            raise ParameterError("ext0", "must be the pair (u, u_dot)", ext0) from None
-        ext0 = Ext(jnp.asarray(finite_scalar("ext0.u", u)), jnp.asarray(finite_scalar("ext0.u_dot", ud)))
+            raise ParameterError("ext0", "must be the pair (u, u_dot) or an Ext", ext0) from None
+        obs = None
+        if getattr(controller.params, "observer", None) is not None:
+            if isinstance(ext0, Ext) and ext0.obs is not None:
+                obs = controller._check_obs(ext0)
+            else:  # a pair: the observer starts with d̂ = 0
+                obs = controller.initial_ext(t0, state0).obs
+        ext0 = Ext(jnp.asarray(finite_scalar("ext0.u", u)), jnp.asarray(finite_scalar("ext0.u_dot", ud)), obs)
     n_chunks = _chunks(spec.n_records) if progress is not None else 1
     cspec = spec._replace(n_records=spec.n_records // n_chunks)
     per_chunk = cspec.n_records * spec.record_every * (spec.n_sub if spec.n_sub else 1) * dt
