@@ -238,6 +238,23 @@ def test_observer_removes_the_steady_offset():
     assert out["observer"][1] < 1e-4 and out["robust+observer"][1] < 1e-4
 
 
+def test_step_check_knows_the_observer_pole():
+    """A fast observer (L = 500 /s) is the fastest mode: dt = 10 ms (L·dt = 5, past RK4's
+    stability limit 2.79) is warned about although the tracking gains alone allow it."""
+    from thrusttrack.checks import check_step, fastest_rate
+
+    traj = tt.trajectories.Hover()
+    slow = tt.Backstepping(quadrotor(), traj, forces=[tt.Gravity()], **GAINS)
+    fast = tt.Backstepping(quadrotor(), traj, forces=[tt.Gravity()], **GAINS, observer=tt.Observer(gain=500.0))
+    assert fastest_rate(slow.params) < 20 and fastest_rate(fast.params) == pytest.approx(500.0)
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_step(slow.params, 0.01)
+    with pytest.warns(UserWarning, match="500"):
+        check_step(fast.params, 0.01)
+
+
 def test_observer_validation():
     with pytest.raises(tt.ParameterError, match="Observer.gain"):
         tt.Observer(gain=0.0)

@@ -55,13 +55,19 @@ def error_dynamics_matrix(params) -> np.ndarray:
 
 
 def fastest_rate(params) -> float:
-    """|λ|max of the error dynamics, and of the heading loop when it is on (1/s)."""
+    """|λ|max of the error dynamics, of the heading loop when it is on, and of the disturbance
+    observer's estimation error (its poles −L, −L_ω) when there is one (1/s)."""
     lam = np.abs(np.linalg.eigvals(error_dynamics_matrix(params)))
     rates = [float(np.max(lam)), float(params.rate_damping)]
     h = getattr(params, "heading", None)
     if h is not None:
         kphi, ks = float(h.kphi), float(h.ks)
         rates.append(float(np.max(np.abs(np.linalg.eigvals(np.array([[-kphi, 1.0], [-1.0, -ks]]))))))
+    obs = getattr(params, "observer", None)
+    if obs is not None:
+        rates.append(float(np.max(np.asarray(obs.gain))))
+        if obs.torque_gain is not None:
+            rates.append(float(np.max(np.asarray(obs.torque_gain))))
     return max(rates)
 
 
