@@ -4,12 +4,20 @@ A force is a pytree with ``__call__(p, v, mass) -> (3,)`` world-frame force in N
 written with ``jax.numpy`` so that the law can differentiate it. ``constant``
 (a class attribute) says whether it depends on the state: when every known force
 is constant the law uses the closed form of §III.
+
+Derivatives (for the general path of the law, docs/derivation.md §6.2): a force may
+define ``jvp(p, v, mass, dp, dv)`` (Df·(dp, dv)) and ``hvp(p, v, mass, dp1, dv1, dp2, dv2)``
+(D²f[(dp1, dv1), (dp2, dv2)]), with directions of shape (..., 3) (leading axes
+broadcast). The built-in state-dependent forces give them in closed form;
+:func:`force_jvp` / :func:`force_hvp` fall back to forward-mode AD of ``__call__``
+(on f alone) for any other force, e.g. a :class:`ForceFunction`.
 """
 
 from __future__ import annotations
 
 from typing import Callable
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -27,12 +35,25 @@ __all__ = [
     "safe_norm",
     "total_force",
     "total_torque",
+    "force_jvp",
+    "force_hvp",
+    "total_force_jvp",
+    "total_force_hvp",
+    "force_zhess",
+    "total_force_zhess",
 ]
+
+
+def _dot3(a, b):
+    """Σ_i a_i b_i over a last axis of length 3, written out (no reduction kernel: XLA's CPU
+    backend runs a tiny-axis reduce as a separate, slow kernel; this fuses)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
 def safe_norm(v, axis=-1):
     """‖v‖ whose derivatives are finite at v = 0 (they are set to 0 there)."""
-    sq = jnp.sum(v * v, axis=axis)
+    v = jnp.asarray(v)
+    sq = _dot3(v, v) if (axis in (-1, v.ndim - 1) and v.shape[-1] == 3) else jnp.sum(v * v, axis=axis)
     pos = sq > 0.0
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
 
@@ -78,6 +99,15 @@ class LinearDrag:
     def __call__(self, p, v, mass):
         return -self.c * v
 
+    def jvp(self, p, v, mass, dp, dv):
+        return -self.c * dv
+
+    def hvp(self, p, v, mass, dp1, dv1, dp2, dv2):
+        return jnp.zeros(jnp.broadcast_shapes(jnp.shape(dv1), jnp.shape(dv2)), dtype=v.dtype)
+
+    def zhess(self, p, v, mass, z):
+        return jnp.zeros((3, 3), dtype=v.dtype)
+
 
 @pytree_dataclass
 class QuadraticDrag:
@@ -91,6 +121,34 @@ class QuadraticDrag:
 
     def __call__(self, p, v, mass):
         return -self.c * safe_norm(v) * v
+
+    @staticmethod
+    def _unit(v):
+        sq = _dot3(v, v)
+        pos = sq > 0.0
+        nv = jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)    # safe_norm(v)
+        return nv, v / jnp.where(pos, nv, 1.0)   # v̂ = 0 at v = 0, as safe_norm's derivative
+
+    def jvp(self, p, v, mass, dp, dv):
+        """−c (‖v‖ dv + (v̂·dv) v)."""
+        nv, vh = self._unit(v)
+        return -self.c * (nv * dv + _dot3(dv, vh)[..., None] * v)
+
+    def hvp(self, p, v, mass, dp1, dv1, dp2, dv2):
+        """−c ((v̂·b) a + (v̂·a) b + (a·b) v̂ − (v̂·a)(v̂·b) v̂) for a = dv1, b = dv2 (0 at v = 0,
+        as AD of safe_norm gives: f is C¹, not C², there)."""
+        _, vh = self._unit(v)
+        va = _dot3(dv1, vh)[..., None]
+        vb = _dot3(dv2, vh)[..., None]
+        ab = _dot3(dv1, dv2)[..., None]
+        return -self.c * (vb * dv1 + va * dv2 + (ab - va * vb) * vh)
+
+    def zhess(self, p, v, mass, z):
+        """∂²(z·f)/∂v² = −c (z v̂ᵀ + v̂ zᵀ + (z·v̂)(I − v̂ v̂ᵀ))."""
+        _, vh = self._unit(v)
+        zv = _dot3(z, vh)
+        return -self.c * (z[:, None] * vh[None] + vh[:, None] * z[None]
+                          + zv * (jnp.eye(3, dtype=v.dtype) - vh[:, None] * vh[None]))
 
 
 @pytree_dataclass(meta=("fn",))
@@ -137,6 +195,86 @@ def total_torque(torques, p, v, R, w):
     for torque in torques:
         t = t + torque(p, v, R, w)
     return t
+
+
+def _batched(fn, *dirs):
+    """Apply fn to directions of shape (..., 3) with broadcast leading axes (vmap over them)."""
+    dirs = jnp.broadcast_arrays(*dirs)
+    lead = dirs[0].shape[:-1]
+    if not lead:
+        return fn(*dirs)
+    flat = [d.reshape((-1, 3)) for d in dirs]
+    out = jax.vmap(fn)(*flat)
+    return out.reshape(lead + out.shape[1:])
+
+
+def ad_jvp(fn, p, v, dp, dv):
+    """D fn(p, v)·(dp, dv) by forward-mode AD; directions (..., 3)."""
+    return _batched(lambda a, b: jax.jvp(fn, (p, v), (a, b))[1], dp, dv)
+
+
+def ad_hvp(fn, p, v, dp1, dv1, dp2, dv2):
+    """D² fn(p, v)[(dp1, dv1), (dp2, dv2)] by forward over forward AD; directions (..., 3)."""
+    def one(a1, b1, a2, b2):
+        return jax.jvp(lambda p_, v_: jax.jvp(fn, (p_, v_), (a1, b1))[1], (p, v), (a2, b2))[1]
+    return _batched(one, dp1, dv1, dp2, dv2)
+
+
+def force_jvp(force, p, v, mass, dp, dv):
+    """Df·(dp, dv) of one force: its ``jvp`` method (closed form) or AD of the force alone."""
+    if hasattr(force, "jvp"):
+        return force.jvp(p, v, mass, dp, dv)
+    return ad_jvp(lambda p_, v_: force(p_, v_, mass), p, v, dp, dv)
+
+
+def force_hvp(force, p, v, mass, dp1, dv1, dp2, dv2):
+    """D²f[(dp1, dv1), (dp2, dv2)] of one force: its ``hvp`` method or AD of the force alone."""
+    if hasattr(force, "hvp"):
+        return force.hvp(p, v, mass, dp1, dv1, dp2, dv2)
+    return ad_hvp(lambda p_, v_: force(p_, v_, mass), p, v, dp1, dv1, dp2, dv2)
+
+
+def force_zhess(force, p, v, mass, z):
+    """∂²(z·f)/∂v² (3×3, the velocity block of the Hessian of z·f): the force's ``zhess``
+    method, or its ``hvp`` along the 3 × 3 pairs of unit velocity directions."""
+    if hasattr(force, "zhess"):
+        return force.zhess(p, v, mass, z)
+    eye = jnp.eye(3, dtype=v.dtype)
+    zero = jnp.zeros((3, 3), dtype=v.dtype)
+    h = force_hvp(force, p, v, mass, zero[:, None], eye[:, None], zero[None], eye[None])   # (k, j, ·)
+    return _dot3(h, z)
+
+
+def total_force_zhess(forces, p, v, mass, z):
+    """Σ ∂²(z·f_i)/∂v² over the state-dependent forces; None when there are none."""
+    out = None
+    for force in state_forces(forces):
+        d = force_zhess(force, p, v, mass, z)
+        out = d if out is None else out + d
+    return out
+
+
+def state_forces(forces) -> tuple:
+    """The forces that depend on the state (``constant`` false or absent)."""
+    return tuple(f for f in forces if not getattr(f, "constant", False))
+
+
+def total_force_jvp(forces, p, v, mass, dp, dv):
+    """Σ Df_i·(dp, dv) over the state-dependent forces; None when there are none."""
+    out = None
+    for force in state_forces(forces):
+        d = force_jvp(force, p, v, mass, dp, dv)
+        out = d if out is None else out + d
+    return out
+
+
+def total_force_hvp(forces, p, v, mass, dp1, dv1, dp2, dv2):
+    """Σ D²f_i[(dp1, dv1), (dp2, dv2)] over the state-dependent forces; None when there are none."""
+    out = None
+    for force in state_forces(forces):
+        d = force_hvp(force, p, v, mass, dp1, dv1, dp2, dv2)
+        out = d if out is None else out + d
+    return out
 
 
 def check_forces(field: str, forces) -> tuple:
