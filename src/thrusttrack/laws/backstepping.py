@@ -8,15 +8,19 @@ Two paths compute the same mathematics:
 
 * **closed form** (every known force constant, no redesign): the derivatives of
   g_d and a_d written out (docs/derivation.md, §3 and §4.3);
-* **general** (state-dependent f(x) and/or the redesign of §IV): g_d(s, x) and
-  a_d(s, x, R, u) are written once, and their time derivatives along the known
-  dynamics ẋ = Ax + B(f(x) + g), Ṙ = Rŵ, u̇ are taken with ``jax.jvp``; the
-  matrices M1 = (∂ₓg_d)B and M2 = (∂ₓa_d)B with ``jax.jacfwd``. Nothing is
-  differentiated by hand.
+* **general** (state-dependent f(x) and/or the redesign of §IV): the time derivatives
+  of g_d and a_d along the known dynamics ẋ = Ax + B(f(x) + g), Ṙ = Rŵ, u̇ and the
+  matrices M1 = (∂ₓg_d)B, M2 = (∂ₓa_d)B. By default (``_levels_fast``) they are
+  written out with the chain rule: closed forms for the linear parts, the reference's
+  given derivatives, n_ε and the built-in forces, and AD only of f(x) (user forces) and
+  η_i(x) alone (docs/derivation.md §6.2). With ``LawParams.general_ad=True`` the
+  reference implementation ``_levels_general_ad`` takes them by nested forward mode
+  over g_d(s, x) and a_d(s, x, R, u) written once (nothing differentiated by hand);
+  tests/test_fastpath.py checks the two against each other.
 
 The reference enters as its Taylor coefficients (p_d … p_d⁽⁴⁾, h_d, ḣ_d, ḧ_d) at t;
-the law evaluates the Taylor polynomial at a local time offset s (= 0), so that
-the forward-mode derivative in s gives the reference's derivatives exactly.
+the AD reference evaluates the Taylor polynomial at a local time offset s (= 0), so
+that the forward-mode derivative in s gives the reference's derivatives exactly.
 """
 
 from __future__ import annotations
@@ -28,7 +32,8 @@ import jax
 import jax.numpy as jnp
 
 from .. import so3
-from ..forces import total_force, total_torque
+from ..forces import (ad_hvp, ad_jvp, state_forces, total_force, total_force_hvp, total_force_jvp,
+                      total_force_zhess, total_torque)
 from . import observer as _obs
 from .heading import heading_rate
 
@@ -65,9 +70,37 @@ class Diagnostics(NamedTuple):
     g_d: jax.Array          # (3,) desired force, N
 
 
+# Small products written out over the 3 components (under vmap every term is an
+# elementwise op on (B,) or (B, 3) arrays that XLA fuses; a 3×3 dot or a length-3
+# reduction is a kernel of its own on XLA's CPU backend, and a slow one).
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _mv(A, x):
+    """A x."""
+    return A[:, 0] * x[0] + A[:, 1] * x[1] + A[:, 2] * x[2]
+
+
+def _vm(x, A):
+    """Aᵀ x."""
+    return x[0] * A[0] + x[1] * A[1] + x[2] * A[2]
+
+
+def _mm(A, B):
+    """A B."""
+    return A[:, 0:1] * B[0:1] + A[:, 1:2] * B[1:2] + A[:, 2:3] * B[2:3]
+
+
+def _outer(a, b):
+    return a[:, None] * b[None, :]
+
+
 def n_eps(v, eps):
     """Smooth normalisation v / √(‖v‖² + ε²) (errata 17)."""
-    return v / jnp.sqrt(jnp.sum(v * v) + eps * eps)
+    sq = _dot(v, v) if jnp.shape(v) == (3,) else jnp.sum(v * v)
+    return v / jnp.sqrt(sq + eps * eps)
 
 
 def _taylor(coeffs, s, k):
@@ -80,14 +113,14 @@ def _taylor(coeffs, s, k):
 
 def redesign_level1(eta, eps, M1, z1):
     """The a_d redesign term −η1 M1 n_ε1(M1ᵀz1) (errata 14) and n1."""
-    n1 = n_eps(M1.T @ z1, eps)
-    return -eta * (M1 @ n1), n1
+    n1 = n_eps(_vm(z1, M1), eps)
+    return -eta * _mv(M1, n1), n1
 
 
 def redesign_level2(eta, eps, M2, z2):
     """The b_d redesign term −η2 M2 n_ε2(M2ᵀz2) (errata 15) and n2."""
-    n2 = n_eps(M2.T @ z2, eps)
-    return -eta * (M2 @ n2), n2
+    n2 = n_eps(_vm(z2, M2), eps)
+    return -eta * _mv(M2, n2), n2
 
 
 def redesign_torque(eta, eps, y, u_sign=1.0):
@@ -110,7 +143,7 @@ def _x_ref(ref, s):
 
 
 # ----------------------------------------------------------------------------
-# general path: g_d and a_d written once, differentiated with JAX
+# general path, AD reference: g_d and a_d written once, differentiated with JAX
 # ----------------------------------------------------------------------------
 
 def _force(params, x):
@@ -179,7 +212,10 @@ def _a_desired(params, ref, s, x, R, u, dhat=None):
     return a, (gd, z0, z1, M1)
 
 
-def _levels_general(params, ref, x, R, w, u, u_dot, dhat=None):
+def _levels_general_ad(params, ref, x, R, w, u, u_dot, dhat=None):
+    """The reference implementation of the general path: ȧ_d and M2 by forward mode
+    over ``_a_desired`` (itself a linearisation of ``_g_desired``). Selected with
+    ``LawParams.general_ad=True``; tests check :func:`_levels_fast` against it."""
     s = jnp.zeros((), dtype=x.dtype)
     e = params.e
     g = R @ e * u
@@ -213,6 +249,229 @@ def _levels_general(params, ref, x, R, w, u, u_dot, dhat=None):
         term2, n2 = redesign_level2(eta[2], rd.eps[2], M2, z2)
         b = b + term2
     return dict(gd=gd, z0=z0, z1=z1, z2=z2, b=b, M1=M1, M2=M2, n=(n0, n1, n2), eta=eta)
+
+
+# ----------------------------------------------------------------------------
+# general path, semi-analytic: the same g_d and a_d differentiated by hand
+# ----------------------------------------------------------------------------
+
+def _d2n(n, r, w1):
+    """The matrix of D²n_ε(v)[w1, ·] at v (n = n_ε(v), r = √(‖v‖² + ε²)):
+
+        D²n[w1, w2] = (3 n (n·w1)(n·w2) − w1 (n·w2) − w2 (n·w1) − n (w1·w2)) / r².
+
+    n_ε is the gradient of √(‖v‖² + ε²), so D²n is a symmetric 3-tensor and the same
+    matrix is the Hessian of z·n_ε at v for w1 = z."""
+    a = _dot(n, w1)
+    return (_outer(3.0 * a * n - w1, n) - a * jnp.eye(3, dtype=n.dtype) - _outer(n, w1)) / (r * r)
+
+
+def _dn(n, r, w):
+    """Dn_ε(v)·w = (w − n (n·w)) / r."""
+    return (w - n * _dot(n, w)) / r
+
+
+def _dn_mat(n, r, A):
+    """Dn_ε(v) A = (A − n (nᵀA)) / r for a 3×3 A (columns)."""
+    return (A - _outer(n, _vm(n, A))) / r
+
+
+def _materialize(key, *xs):
+    """The arrays xs, unchanged, computed once.
+
+    XLA's CPU fusion duplicates cheap elementwise producers into every consumer kernel,
+    and inside a kernel recomputes them for every output element; a 3×3 matrix built from
+    many terms and consumed by matrix-vector products (M1 → M1ᵀz1, M1 n1, ...) is then
+    computed many times over. Writing xs into one buffer with a dynamic-update-slice at an
+    offset XLA cannot prove constant (it is always 0; ``key`` is any unbatched scalar, a
+    parameter, so that under ``vmap`` this stays a dynamic-update-slice and not a scatter)
+    makes XLA compute them into memory once. Measured: the robust law at B = 1 000 from
+    ~1.1 µs to ~0.6 µs per evaluation (docs/benchmarks.md)."""
+    flat = [jnp.ravel(x) for x in xs]
+    vec = jnp.concatenate(flat)
+    i = (jnp.abs(key) < -1.0).astype(jnp.int32)         # 0, but not a constant
+    buf = jax.lax.dynamic_update_slice_in_dim(jnp.zeros(vec.shape[0] + 1, vec.dtype), vec, i, 0)
+    out, k = [], 0
+    for x, f in zip(xs, flat):
+        out.append(buf[k:k + f.shape[0]].reshape(jnp.shape(x)))
+        k += f.shape[0]
+    return tuple(out)
+
+
+def _eta_fn(rd, i, dtype):
+    fn = rd.eta_fns[i]
+    return None if fn is None else (lambda p, v: jnp.asarray(fn(p, v), dtype=dtype))
+
+
+def _levels_fast(params, ref, x, R, w, u, u_dot, dhat=None):
+    """The general path with the derivatives written out (docs/derivation.md §6.2).
+
+    g_d = m p̈_d − K z0 − f(x) − d̂ − η0(x) n_ε0(BᵀPz0) is linear in (z0, d̂) except for
+    f, η0 and n_ε0. Its derivatives along the time direction T (x-tangent ẋ_known, the
+    reference's own derivatives from ``ref.p``) and along the columns C_j of B (x-tangent
+    c_j = B e_j, with an observer also the d̂-tangent L e_j) are written with the chain
+    rule; f enters only through Df and D²f along given directions (``forces.force_jvp``,
+    ``force_hvp``: closed form for the built-in forces, AD of f alone otherwise), η_i(x)
+    likewise (AD of η_i alone, nothing when η_i is a constant) and n_ε through its closed
+    first and second derivatives. Second derivatives along two directions a, b of a
+    quantity ψ(x) carried by a flow: ∂_a∂_b ψ = D²ψ[x_a, x_b] + Dψ[x_ab] with x_ab the
+    derivative of the tangent field, i.e. ẍ for (T, T), Dẋ[C_j] for (T, C_j), 0 for
+    (C_k, C_j) (the columns are constant). The result equals :func:`_levels_general_ad`
+    to rounding (tests/test_fastpath.py).
+    """
+    m, K, P, k1, k2, e = params.mass, params.K, params.P, params.k1, params.k2, params.e
+    dt = x.dtype
+    I3 = jnp.eye(3, dtype=dt)
+    O3 = jnp.zeros((3, 3), dtype=dt)
+    p, v = x[:3], x[3:]
+    Kp, Kd = K[:, :3], K[:, 3:]
+    Wp, Wv = P[3:, :3] / m, P[3:, 3:] / m          # w0 = BᵀPz0 = Wp z0p + Wv z0v
+    Wc = Wv / m                                     # columns BᵀP c_j
+    Bv = I3 / m                                     # rows: the v-parts of c_j (p-parts O3)
+    pr = ref.p
+    forces = state_forces(params.forces)
+    rd = params.redesign
+    L = None if dhat is None else jnp.diag(params.observer.gain).astype(dt)
+
+    def fjvp(dp, dv):
+        return total_force_jvp(forces, p, v, m, dp, dv)
+
+    def fhvp(dp1, dv1, dp2, dv2):
+        return total_force_hvp(forces, p, v, m, dp1, dv1, dp2, dv2)
+
+    # ---- level 0 and 1: g_d, ġ_d, M1 --------------------------------------------------
+    f = _force(params, x)
+    F = f if dhat is None else f + dhat
+    Re = _mv(R, e)
+    g = Re * u
+    gdot = _mv(R, jnp.cross(w, e) * u + e * u_dot)
+    vdot = (F + g) / m                              # ẋ_known = (v, vdot)
+    ep, ev = p - pr[0], v - pr[1]
+    evd = vdot - pr[2]                              # ż0 = (ev, evd)
+    gd = m * pr[2] - _mv(Kp, ep) - _mv(Kd, ev) - F
+    gd_dot = m * pr[3] - _mv(Kp, ev) - _mv(Kd, evd)
+    M1 = -Kd / m
+    fd = Fc = None
+    if forces:
+        fd = fjvp(v, vdot)                          # Df·ẋ
+        Fc = fjvp(O3, Bv).T                         # columns Df·c_j
+        gd_dot = gd_dot - fd
+        M1 = M1 - Fc
+    if L is not None:
+        M1 = M1 - L
+    w0 = _mv(Wp, ep) + _mv(Wv, ev)
+    w0d = _mv(Wp, ev) + _mv(Wv, evd)
+    eta0 = eta1 = None
+    if rd is not None:
+        e0 = _eta_fn(rd, 0, dt)
+        eta0 = rd.eta_at(0, p, v)
+        r0 = jnp.sqrt(_dot(w0, w0) + rd.eps[0] * rd.eps[0])
+        n0 = w0 / r0
+        n0d = (w0d - n0 * _dot(n0, w0d)) / r0
+        N0c = _dn_mat(n0, r0, Wc)                   # columns Dn0·BᵀPc_j
+        gd = gd - eta0 * n0
+        gd_dot = gd_dot - eta0 * n0d
+        M1 = M1 - eta0 * N0c
+        if e0 is not None:
+            eta0d = ad_jvp(e0, p, v, v, vdot)
+            eta0c = ad_jvp(e0, p, v, O3, Bv)        # (3,): Dη0·c_j
+            gd_dot = gd_dot - eta0d * n0
+            M1 = M1 - _outer(n0, eta0c)
+    z0 = x - jnp.concatenate([pr[0], pr[1]])
+    z1 = g - gd
+    a = gd_dot - w0 - k1 * z1
+    if rd is not None:
+        e1 = _eta_fn(rd, 1, dt)
+        eta1 = rd.eta_at(1, p, v)
+        y1 = _vm(z1, M1)
+        r1 = jnp.sqrt(_dot(y1, y1) + rd.eps[1] * rd.eps[1])
+        n1 = y1 / r1
+        h1 = _mv(M1, n1)
+        a = a - eta1 * h1
+    z2 = gdot - a
+    if rd is not None:  # computed once (measured: without, XLA re-computes them in each consumer)
+        (M1, z1, z2, gd_dot, n0, n1, r0, r1, N0c, n0d, w0d) = _materialize(m, M1, z1, z2, gd_dot, n0, n1, r0, r1, N0c, n0d, w0d)
+
+    # ---- level 2: ȧ_d and M2 = ∂ a_d along C_j --------------------------------------------
+    vdd = gdot / m if fd is None else (fd + gdot) / m   # ẍ_known = (vdot, vdd)
+    evdd = vdd - pr[3]                              # z̈0 = (evd, evdd)
+    gd_dd = m * pr[4] - _mv(Kp, evd) - _mv(Kd, evdd)
+    # X_j = Dẋ·C_j = (e_j/m, (Df·c_j + L e_j)/m) (columns)
+    Xp = Bv
+    Xv = O3 if Fc is None else Fc / m
+    if L is not None:
+        Xv = Xv + L / m
+    dgd_X = -Kp / m - _mm(Kd, Xv)                   # columns Dg_d·X_j (x-tangent only)
+    M1dot = O3
+    if forces:
+        gd_dd = gd_dd - fhvp(v, vdot, v, vdot) - fjvp(vdot, vdd)
+        M1dot = M1dot - fhvp(v, vdot, O3, Bv).T     # columns D²f[ẋ, c_j]
+        dgd_X = dgd_X - fjvp(Xp.T, Xv.T).T
+    w0dd = _mv(Wp, evd) + _mv(Wv, evdd)
+    WX = Wp / m + _mm(Wv, Xv)                       # columns BᵀP X_j
+    if rd is not None:
+        H0d = _d2n(n0, r0, w0d)                     # D²n0[ẇ0, ·]
+        gd_dd = gd_dd - eta0 * (_mv(H0d, w0d) + (w0dd - n0 * _dot(n0, w0dd)) / r0)
+        M1dot = M1dot - eta0 * _mm(H0d, Wc)
+        dgd_X = dgd_X - eta0 * _dn_mat(n0, r0, WX)
+        if e0 is not None:
+            eta0dd = ad_hvp(e0, p, v, v, vdot, v, vdot) + ad_jvp(e0, p, v, vdot, vdd)
+            eta0_xc = ad_hvp(e0, p, v, v, vdot, O3, Bv)     # D²η0[ẋ, c_j]
+            eta0_X = ad_jvp(e0, p, v, Xp.T, Xv.T)            # Dη0·X_j
+            gd_dd = gd_dd - eta0dd * n0 - 2.0 * eta0d * n0d
+            M1dot = M1dot - _outer(n0, eta0_xc) - _outer(n0d, eta0c) - eta0d * N0c
+            dgd_X = dgd_X - _outer(n0, eta0_X)
+    z1d = gdot - gd_dot
+    a_dot = gd_dd - w0d - k1 * z1d
+    # ∂_{C_j} a_d = ∂_{C_j} ġ_d − BᵀPc_j − k1 ∂_{C_j} z1,  ∂_{C_j} ġ_d = Ṁ1 e_j + Dg_d·X_j, ∂_{C_j} z1 = −M1 e_j
+    M2 = M1dot + dgd_X - Wc + k1 * M1
+    if rd is not None:
+        y1d = _vm(z1, M1dot) + _vm(z1d, M1)
+        a_dot = a_dot - eta1 * (_mv(M1dot, n1) + _mv(M1, (y1d - n1 * _dot(n1, y1d)) / r1))
+        # ∂_{C_j} M1: G[:, j] = (∂_{C_j}M1) n1, Hz[k, j] = z1·(∂_{C_j}M1) e_k = z1·D²g_d[c_k, c_j]
+        G = -eta0 * _mm(_d2n(n0, r0, _mv(Wc, n1)), Wc)
+        Hz = -eta0 * _mm(Wc.T, _mm(_d2n(n0, r0, z1), Wc))
+        if forces:
+            G = G - fhvp(jnp.zeros(3, dt), n1 / m, O3, Bv).T        # columns D²f[c_n1, c_j]
+            Hz = Hz - total_force_zhess(forces, p, v, m, z1) / (m * m)   # z1·D²f[c_k, c_j]
+        if e0 is not None:
+            He = ad_hvp(e0, p, v, O3[:, None], Bv[:, None], O3[None], Bv[None])  # D²η0[c_k, c_j]
+            zN = _vm(z1, N0c)
+            G = G - _outer(n0, _mv(He, n1)) - _dot(eta0c, n1) * N0c - _outer(_mv(N0c, n1), eta0c)
+            Hz = Hz - He * _dot(z1, n0) - _outer(eta0c, zN) - _outer(zN, eta0c)
+        Dy1 = Hz - _mm(M1.T, M1)                    # columns ∂_{C_j}(M1ᵀz1)
+        M2 = M2 - eta1 * (G + _mm(M1, _dn_mat(n1, r1, Dy1)))
+        if e1 is not None:
+            a_dot = a_dot - ad_jvp(e1, p, v, v, vdot) * h1
+            M2 = M2 - _outer(h1, ad_jvp(e1, p, v, O3, Bv))
+    if rd is not None:  # M2 feeds M2ᵀz2, then M2 n2: once
+        M2, a_dot = _materialize(m, M2, a_dot)
+    b = a_dot - z1 - k2 * z2
+    zero = jnp.zeros(3, dtype=dt)
+    n = (zero, zero, zero)
+    eta = zero
+    y2 = _vm(z2, M2)
+    if rd is not None:
+        eta2 = rd.eta_at(2, p, v)
+        term2, n2 = redesign_level2(eta2, rd.eps[2], M2, z2)
+        b = b + term2
+        n = (n0, n1, n2)
+        eta = jnp.stack([eta0, eta1, eta2])
+    return dict(gd=gd, z0=z0, z1=z1, z2=z2, b=b, M1=M1, M2=M2, y1=_vm(z1, M1), y2=y2, n=n, eta=eta)
+
+
+_REDESIGN_LEVEL1 = redesign_level1
+
+
+def _levels_general(params, ref, x, R, w, u, u_dot, dhat=None):
+    """The general path: ``_levels_fast``, or the AD reference with ``general_ad=True``.
+
+    The fast path's derivatives are those of the library's own level-1 redesign term; if
+    ``redesign_level1`` has been replaced (tests/test_printed_forms.py swaps in the printed
+    term), the AD reference differentiates whatever it returns."""
+    replaced = params.redesign is not None and redesign_level1 is not _REDESIGN_LEVEL1
+    fn = _levels_general_ad if (params.general_ad or replaced) else _levels_fast
+    return fn(params, ref, x, R, w, u, u_dot, dhat)
 
 
 # ----------------------------------------------------------------------------
@@ -346,12 +605,14 @@ def law(params, t, state, ext, ref, disturbance=None):
         delta, delta_w = delta - dhat, delta_w - dw_hat
     n0, n1, n2 = lv["n"]
     eta = lv["eta"]
-    M1, M2, z1, z0 = lv["M1"], lv["M2"], lv["z1"], lv["z0"]
+    z1, z0 = lv["z1"], lv["z0"]
+    y1 = lv["y1"] if "y1" in lv else lv["M1"].T @ z1   # M1ᵀz1, M2ᵀz2
+    y2 = lv["y2"] if "y2" in lv else lv["M2"].T @ z2
     w0 = _bt(params, params.P @ lv["z0"])
     residuals = jnp.stack([
         w0 @ (delta - eta[0] * n0),
-        -(M1.T @ z1) @ (delta + eta[1] * n1),
-        -(M2.T @ z2) @ (delta + eta[2] * n2),
+        -y1 @ (delta + eta[1] * n1),
+        -y2 @ (delta + eta[2] * n2),
         u * (y @ (nu + delta_w)),
     ])
     obs_rate = None

@@ -93,7 +93,7 @@ class Heading:
         object.__setattr__(self, "singular_tol", jnp.asarray(tol))
 
 
-@pytree_dataclass(meta=("closed_form",))
+@pytree_dataclass(meta=("closed_form", "general_ad"))
 class LawParams:
     """All numbers the backstepping law uses (built and validated by ``Backstepping``).
 
@@ -102,6 +102,10 @@ class LawParams:
     forces / torques (known models), redesign, heading (or None), rate_damping (1/s),
     u_floor (N: the law divides by max(|u|, u_floor) with u's sign), observer (a
     ``tt.Observer`` or None: its estimate d̂ joins the known force f).
+    closed_form (static): every known force constant and no redesign (docs/derivation.md §3–4).
+    general_ad (static): on the general path, take ȧ_d and M2 by nested forward-mode AD
+    of the whole of g_d and a_d (the reference implementation, slow) instead of the
+    semi-analytic derivatives (docs/derivation.md §6.2); for tests.
     """
 
     mass: object
@@ -122,3 +126,4 @@ class LawParams:
     u_floor: object
     observer: object = None
     closed_form: bool = True
+    general_ad: bool = False
