@@ -54,7 +54,13 @@ def test_random_valid_systems_are_finite_and_satisfy_the_identity(veh, kp, kd, k
     dV, _, diag = dV_dt(ctrl, Plant(body=body, forces=ctrl.forces), t, s, ext)
     W = float(diag.W)
     assert W > 0
-    assert abs(float(dV) + W) <= 1e-8 * W, (float(dV), W)
+    # The identity is exact; what is left is rounding, and the plant's ω̇ = J⁻¹(…) carries a
+    # relative rounding error of order cond(J)·ε. The strategy admits nearly degenerate
+    # bodies (J3 down to 1e-6 (J1 + J2): cond(J) up to 5e5), so the bound is 1e-8·W, widened
+    # by cond(J)·1e-12 for those. Measured over 1 500 draws: worst 4.8e-10·W at cond 5e5; one
+    # CI draw 1.35e-8·W at cond 5e5 (|u| = 300 N, J = (1e-4, 1e-4, 2e-10)); 1e-15·W typically.
+    cond = float(np.linalg.cond(np.asarray(body.inertia)))
+    assert abs(float(dV) + W) <= max(1e-8, 1e-12 * cond) * W, (float(dV), W, cond)
 
 
 junk = st.one_of(st.none(), st.text(max_size=5), st.floats(allow_nan=True, allow_infinity=True),
