@@ -242,6 +242,14 @@ def test_compiled_programs_are_bounded_and_given_back(monkeypatch):
     assert maps[-1] - maps[1] < one / 2, (one, maps)
     again = S.simulate(ctrl, s0, record_every=7, **kw)
     assert again.compile_time == 0.0
+    # one cache for simulate's and simulate_batch's programs: evicting a batch program gives
+    # its maps back too
+    states = [s0, s0._replace(p=np.array([0.0, 0.2, 1.0]))]
+    tt.simulate_batch(ctrl, states, summary_only=True, **kw)
+    before = S._map_count()[0]
+    for k in (2, 3):
+        S.simulate(ctrl, s0, record_every=k, **kw)  # evicts the batch program, then another
+    assert S._map_count()[0] - before < one / 2
     # near the system's limit every kept program is given back before the next compile
     monkeypatch.setattr(S, "MAP_BUDGET", 0.0)
     res = S.simulate(ctrl, s0, record_every=1, **kw)

@@ -370,21 +370,25 @@ def _map_count() -> tuple[int, int] | None:
     return held, limit
 
 
-def _evict(cache: dict, fn, keep: int) -> None:
+def _evict(cache: dict, keep: int) -> None:
     """Drop the oldest entries of ``cache`` down to ``keep``, and JAX's own references to
-    the programs of ``fn`` (the ones still in ``cache`` stay alive through it)."""
-    if len(cache) <= keep:
-        return
+    the programs of the jitted functions they came from (key[0]); the programs still in
+    ``cache`` stay alive through it."""
+    fns = []
     while len(cache) > keep:
+        fn = next(iter(cache))[0]
         cache.pop(next(iter(cache)))
-    fn.clear_cache()
+        if fn not in fns:
+            fns.append(fn)
+    for fn in fns:
+        fn.clear_cache()
 
 
-def _bound(cache: dict, fn) -> None:
-    _evict(cache, fn, MAX_COMPILED - 1)
+def _bound(cache: dict) -> None:
+    _evict(cache, MAX_COMPILED - 1)
     mc = _map_count()
     while cache and mc is not None and mc[0] > MAP_BUDGET * mc[1]:
-        _evict(cache, fn, len(cache) // 2)
+        _evict(cache, len(cache) // 2)
         mc = _map_count()
 
 
@@ -403,7 +407,7 @@ def compiled_run(law_fn, spec, args, fn=_run_jit, cache=_COMPILED, **static):
     if key in cache:
         cache[key] = cache.pop(key)  # most recently used last
         return cache[key], 0.0
-    _bound(cache, fn)
+    _bound(cache)
     tic = time.perf_counter()
     compiled = fn.lower(law_fn, *args, spec=spec, **static).compile()
     cache[key] = compiled
