@@ -11,6 +11,8 @@ derivatives the fast path is built from: n_ε's first and second derivatives and
 built-in forces' jvp / hvp / zhess, each against jax.jvp.
 """
 
+import zlib
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -76,9 +78,14 @@ def _eval(params, traj, t, state, u, ud, xi, dist):
 
 
 def _compare(ctrl, rng, n, u_scale, v_zero=False):
+    """Largest error of the fast path against the AD reference over n random states, per
+    quantity relative to that quantity's size over the sample (max |x| over the n states).
+    A quantity's value at one state can be a near-cancellation of much larger terms (ü = e·c
+    measured 0.07 N/s² from terms of ~100): its rounding is that of the terms, not of the
+    value, so the value itself is not the scale."""
     fast, ref = ctrl.params, ctrl.with_params(general_ad=True).params
     assert not fast.closed_form and not fast.general_ad and ref.general_ad
-    worst = 0.0
+    errs, scales = None, None
     for t, s, (u, ud) in random_states(rng, n, u_scale):
         if v_zero:
             s = s._replace(v=jnp.zeros(3))
@@ -88,18 +95,21 @@ def _compare(ctrl, rng, n, u_scale, v_zero=False):
         a = jax.tree.leaves(_eval(ref, *args))
         b = jax.tree.leaves(_eval(fast, *args))
         assert len(a) == len(b)
-        for x, y in zip(a, b):
-            x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
-            scale = np.max(np.abs(x)) if x.size else 0.0
-            err = np.max(np.abs(x - y)) if x.size else 0.0
-            assert err <= RTOL * scale + 1e-300, (err, scale)
-            worst = max(worst, err / (scale + 1e-300))
+        e = [float(np.max(np.abs(np.asarray(x, float) - np.asarray(y, float)))) if np.size(x) else 0.0
+             for x, y in zip(a, b)]
+        c = [float(np.max(np.abs(np.asarray(x, float)))) if np.size(x) else 0.0 for x in a]
+        errs = e if errs is None else [max(p, q) for p, q in zip(errs, e)]
+        scales = c if scales is None else [max(p, q) for p, q in zip(scales, c)]
+    worst = 0.0
+    for k, (err, scale) in enumerate(zip(errs, scales)):
+        assert err <= RTOL * scale + 1e-300, (k, err, scale)
+        worst = max(worst, err / (scale + 1e-300))
     return worst
 
 
 @pytest.mark.parametrize("name", list(CASES))
 def test_fast_path_equals_nested_ad(name):
-    rng = np.random.default_rng(abs(hash(name)) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(name.encode()))  # explicit: str hash() is salted per process
     _compare(_ctrl(CASES[name]), rng, 25, 0.5 * 9.81)
 
 
