@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import thrusttrack as tt
+from thrusttrack._pytree import replace
 from thrusttrack.laws import backstepping as bs
 from thrusttrack.plant import Plant
 
@@ -72,7 +73,9 @@ def test_printed_term_breaks_the_bound(monkeypatch, item, level, name, fn):
     monkeypatch.setattr(bs, name, fn)
 
     def printed_law(params, t, state, ext, ref, dist=None):  # a new function: jit retraces with the patch
-        return bs.law(params, t, state, ext, ref, dist)
+        # the AD reference path differentiates whatever the patched term returns (the fast
+        # path has the derivatives of the corrected level-1 term written out)
+        return bs.law(replace(params, general_ad=True), t, state, ext, ref, dist)
 
     c, bound = _contributions(printed_law, level)
     ratio = c / bound

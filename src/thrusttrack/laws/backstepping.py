@@ -460,17 +460,9 @@ def _levels_fast(params, ref, x, R, w, u, u_dot, dhat=None):
     return dict(gd=gd, z0=z0, z1=z1, z2=z2, b=b, M1=M1, M2=M2, y1=_vm(z1, M1), y2=y2, n=n, eta=eta)
 
 
-_REDESIGN_LEVEL1 = redesign_level1
-
-
 def _levels_general(params, ref, x, R, w, u, u_dot, dhat=None):
-    """The general path: ``_levels_fast``, or the AD reference with ``general_ad=True``.
-
-    The fast path's derivatives are those of the library's own level-1 redesign term; if
-    ``redesign_level1`` has been replaced (tests/test_printed_forms.py swaps in the printed
-    term), the AD reference differentiates whatever it returns."""
-    replaced = params.redesign is not None and redesign_level1 is not _REDESIGN_LEVEL1
-    fn = _levels_general_ad if (params.general_ad or replaced) else _levels_fast
+    """The general path: ``_levels_fast``, or the AD reference with ``general_ad=True``."""
+    fn = _levels_general_ad if params.general_ad else _levels_fast
     return fn(params, ref, x, R, w, u, u_dot, dhat)
 
 
