@@ -245,13 +245,18 @@ def force_zhess(force, p, v, mass, z):
     return _dot3(h, z)
 
 
-def total_force_zhess(forces, p, v, mass, z):
-    """Σ ∂²(z·f_i)/∂v² over the state-dependent forces; None when there are none."""
+def _sum_state_forces(forces, each, *args):
+    """Σ each(f_i, *args) over the state-dependent forces; None when there are none."""
     out = None
     for force in state_forces(forces):
-        d = force_zhess(force, p, v, mass, z)
+        d = each(force, *args)
         out = d if out is None else out + d
     return out
+
+
+def total_force_zhess(forces, p, v, mass, z):
+    """Σ ∂²(z·f_i)/∂v² over the state-dependent forces; None when there are none."""
+    return _sum_state_forces(forces, force_zhess, p, v, mass, z)
 
 
 def state_forces(forces) -> tuple:
@@ -261,20 +266,12 @@ def state_forces(forces) -> tuple:
 
 def total_force_jvp(forces, p, v, mass, dp, dv):
     """Σ Df_i·(dp, dv) over the state-dependent forces; None when there are none."""
-    out = None
-    for force in state_forces(forces):
-        d = force_jvp(force, p, v, mass, dp, dv)
-        out = d if out is None else out + d
-    return out
+    return _sum_state_forces(forces, force_jvp, p, v, mass, dp, dv)
 
 
 def total_force_hvp(forces, p, v, mass, dp1, dv1, dp2, dv2):
     """Σ D²f_i[(dp1, dv1), (dp2, dv2)] over the state-dependent forces; None when there are none."""
-    out = None
-    for force in state_forces(forces):
-        d = force_hvp(force, p, v, mass, dp1, dv1, dp2, dv2)
-        out = d if out is None else out + d
-    return out
+    return _sum_state_forces(forces, force_hvp, p, v, mass, dp1, dv1, dp2, dv2)
 
 
 def check_forces(field: str, forces) -> tuple:
