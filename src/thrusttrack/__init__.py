@@ -28,6 +28,7 @@ _PUBLIC = {
     "RigidBody": (".body", "RigidBody"), "State": (".body", "State"), "validate_state": (".body", "validate_state"),
     "ParameterError": (".errors", "ParameterError"), "Status": (".errors", "Status"),
     "Float64Required": (".errors", "Float64Required"),
+    "Backend": (".backend", "Backend"), "BackendWarning": (".backend", "BackendWarning"),
     "ConstantForce": (".forces", "ConstantForce"), "ForceFunction": (".forces", "ForceFunction"),
     "Gravity": (".forces", "Gravity"), "LinearDrag": (".forces", "LinearDrag"),
     "QuadraticDrag": (".forces", "QuadraticDrag"), "TorqueFunction": (".forces", "TorqueFunction"),
@@ -40,7 +41,7 @@ _PUBLIC = {
 
 __all__ = [
     "so3", "trajectories", "disturbances", "RigidBody", "State", "validate_state", "ParameterError", "Float64Required",
-    "Status",
+    "Status", "Backend", "BackendWarning",
     "Gravity", "ConstantForce", "LinearDrag", "QuadraticDrag", "ForceFunction", "TorqueFunction",
     "Backstepping", "Ext", "Heading", "Observer", "Redesign", "law", "Limits", "Plant", "SimResult", "simulate",
     "simulate_batch", "clear_caches",
