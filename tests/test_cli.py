@@ -330,7 +330,8 @@ def test_scenarios_lists_the_builtins_one_line_each(capsys):
     rc, stdout, _ = run_cli(["scenarios"], capsys)
     assert rc == 0
     lines = stdout.strip().splitlines()
-    assert [ln.split()[0] for ln in lines] == ["quadrotor", "nanosat", "nanosat-bounded", "nanosat-guaranteed", "quadrotor-hover"]
+    assert [ln.split()[0] for ln in lines] == ["quadrotor", "nanosat", "nanosat-bounded", "nanosat-guaranteed", "quadrotor-hover",
+                                                   "quadrotor-guaranteed"]
     assert all(len(ln.split(maxsplit=1)) == 2 for ln in lines)
 
 

@@ -35,12 +35,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._pytree import replace
+from .._validate import finite_scalar
 from ..errors import ParameterError
 from ..forces import total_force
 from ..plant import Limits
+from ..trajectories.base import taylor_derivatives
+from .hold import hold_maps, hold_terms, window_max, window_min
 
 __all__ = ["ErrorMaps", "ReferenceBounds", "CommandBound", "Certificate", "Coverage", "certify", "error_maps",
-           "command_bound", "levels", "screen", "within", "BoundConstants", "bound_constants"]
+           "command_bound", "levels", "screen", "within", "BoundConstants", "bound_constants",
+           "largest_sample_period"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,6 +94,7 @@ class ReferenceBounds:
     G: np.ndarray
     jerk: np.ndarray
     snap: np.ndarray
+    snap5: np.ndarray | None = None   # (N,) m/s⁵, ‖p_a⁽⁵⁾‖ (only for the sample-and-hold margin)
 
     @property
     def extremes(self) -> dict:
@@ -97,16 +102,22 @@ class ReferenceBounds:
                     snap_max=float(self.snap.max()))
 
     @staticmethod
-    def of(reference, params, *, t0=0.0, horizon=None, points=8192) -> "ReferenceBounds":
+    def of(reference, params, *, t0=0.0, horizon=None, points=8192, fifth=False) -> "ReferenceBounds":
         """Sample ``reference`` on ``points`` times over [t0, t0 + horizon] (default horizon:
-        25/σ + 60 s for a GovernedReference, else 120 s)."""
+        25/σ + 60 s for a GovernedReference, else 120 s); ``fifth``: also ‖p_a⁽⁵⁾‖."""
         if horizon is None:
             sigma = getattr(reference, "sigma", None)
             horizon = 120.0 if sigma is None else 25.0 / float(sigma) + 60.0
         ts = float(t0) + float(horizon) * np.linspace(0.0, 1.0, int(points))
         f = np.asarray(total_force(params.forces, jnp.zeros(3), jnp.zeros(3), params.mass))
         G, j, s = _sampled_norms(reference, jnp.asarray(ts), float(params.mass), jnp.asarray(f))
-        return ReferenceBounds(ts, np.asarray(G), np.asarray(j), np.asarray(s))
+        s5 = np.asarray(_fifth_norms(reference, jnp.asarray(ts))) if fifth else None
+        return ReferenceBounds(ts, np.asarray(G), np.asarray(j), np.asarray(s), s5)
+
+
+@jax.jit
+def _fifth_norms(reference, ts):
+    return jnp.linalg.norm(jax.vmap(lambda t: taylor_derivatives(reference.position, t, 5)[5])(ts), axis=-1)
 
 
 @jax.jit
@@ -275,6 +286,10 @@ class Certificate:
     maps: ErrorMaps
     params: object
     reason: str = ""
+    sample_period: float = 0.0
+    thrust_period: float = 0.0
+    hold_margin: float = 0.0
+    hold_allowed: float = 0.0
 
     proved = _PROVED
     sampled = _SAMPLED
@@ -295,16 +310,29 @@ class Certificate:
         if self.level <= 0:
             return f"nothing certified: {self.reason}"
         b = self.bound
-        return (f"if V2(t0) ≤ {self.level:.6g} and |e·ω(t0)| ≤ {self.spin:.6g} rad/s, the unclipped commands satisfy "
+        head = (f"if V2(t0) ≤ {self.level:.6g} and |e·ω(t0)| ≤ {self.spin:.6g} rad/s, the unclipped commands satisfy "
                 f"|τ_i| ≤ {np.array2string(self.peak_torque, precision=4)} N·m (limit "
                 f"{np.array2string(np.asarray(self.limits.torque_max), precision=4)}), u ∈ [{b.thrust_lo.min():.4g}, "
-                f"{b.thrust_hi.max():.4g}] N for all t ≥ t0, and V2(t) ≤ V2(t0)·e^(−{self.alpha:.4g}(t − t0))")
+                f"{b.thrust_hi.max():.4g}] N for all t ≥ t0, and ")
+        if self.sample_period <= 0:
+            return head + f"V2(t) ≤ V2(t0)·e^(−{self.alpha:.4g}(t − t0))"
+        return head + (f"V2(t) ≤ {self.level:.6g}, |e·ω(t)| ≤ {self.spin:.6g} rad/s for all t ≥ t0, with the law "
+                       f"sampled every h = {self.sample_period:.6g} s (τ and ü held; the plant's thrust held over "
+                       f"{self.thrust_period:.6g} s): sample-and-hold margin N = {self.hold_margin:.4g} ≤ "
+                       f"α·√(Γ*/2) = {self.hold_allowed:.4g} N/s²")
 
-    def covers(self, reference, state, ext, *, t0=0.0, horizon=None, points=8192) -> Coverage:
-        """Whether this applied reference and this initial (state, ext) are inside the certificate."""
+    def covers(self, reference, state, ext, *, t0=0.0, horizon=None, points=8192, sample_period=0.0,
+               thrust_period=0.0) -> Coverage:
+        """Whether this applied reference and this initial (state, ext), flown with the law sampled
+        every ``sample_period`` s (0: continuous) and the plant's thrust held over ``thrust_period``
+        s, are inside the certificate."""
         from .backstepping import law
 
         reasons = []
+        for name, given, cert in (("sample period", sample_period, self.sample_period),
+                                  ("thrust hold", thrust_period, self.thrust_period)):
+            if float(given) > cert:
+                reasons.append(f"{name} {float(given):.6g} s > certified {cert:.6g} s")
         if self.level <= 0:
             reasons.append(self.reason or "nothing certified")
         else:
@@ -332,24 +360,82 @@ def _alpha(params):
     return float(min(np.linalg.eigvalsh(Q)[0] / np.linalg.eigvalsh(P)[-1], 2 * float(params.k1), 2 * float(params.k2)))
 
 
-def certify(controller, limits: Limits, reference, *, t0=0.0, spin=0.0, horizon=None, points=8192) -> Certificate:
+def certify(controller, limits: Limits, reference, *, t0=0.0, spin=0.0, horizon=None, points=8192,
+            sample_period=0.0, thrust_period=0.0) -> Certificate:
     """The certificate for the applied ``reference`` (sampled on ``points`` times) and |e·ω(t0)| ≤ ``spin``:
-    Γ* = the smallest over the samples of the largest level whose proved bound is within ``limits``."""
+    Γ* = the smallest over the samples of the largest level whose proved bound is within ``limits``.
+
+    ``sample_period`` h > 0: the law sampled every h s with τ and ü held (``thrust_period``: the
+    plant's thrust held over that interval, ≤ h; 0 when it follows u(s)); Γ* is then certified
+    only if the sample-and-hold margin of docs/bounded.md §3.4 fits (else level 0 and the reason),
+    and the spin bound Ω may be raised above ``spin`` to the one the hold needs."""
     if not isinstance(limits, Limits):
         raise ParameterError("limits", "must be a tt.Limits", limits)
     _check_scope(controller)
+    h = finite_scalar("sample_period", sample_period, nonneg=True)
+    hc = finite_scalar("thrust_period", thrust_period, nonneg=True)
+    if hc > h:
+        raise ParameterError("thrust_period", f"must be ≤ sample_period = {h:g} s", hc)
     p = controller.params
+    if h > 0 and not float(p.rate_damping) > 0:
+        raise ParameterError("controller.rate_damping", "the sample-and-hold margin needs rate damping about e > 0",
+                             float(p.rate_damping))
     maps = error_maps(p)
     k = bound_constants(p, maps)
     spin = float(spin)
-    rb = ReferenceBounds.of(reference, p, t0=t0, horizon=horizon, points=points)
-    lv = levels(k, rb, spin, limits)
-    i = int(np.argmin(lv))
-    level = float(lv[i])
-    bound = command_bound(k, rb.G, rb.jerk, rb.snap, spin, level)
+    rb = ReferenceBounds.of(reference, p, t0=t0, horizon=horizon, points=points, fifth=h > 0)
+    alpha = _alpha(p)
+    hold = (0.0, 0.0)
     reason = ""
-    if level <= 0:
+    for _ in range(40 if h > 0 else 1):
+        lv = levels(k, rb, spin, limits)
+        i = int(np.argmin(lv))
+        level = float(lv[i])
+        if level <= 0 or h <= 0:
+            break
+        terms = _hold_terms(k, p, rb, spin, level, h, hc)
+        need = float(np.max(terms.spin_rate)) / float(p.rate_damping)
+        if need <= spin:
+            hold = (float(np.max(terms.N)), alpha * np.sqrt(level / 2.0))
+            if not hold[0] <= hold[1]:
+                j = int(np.argmax(terms.N))
+                reason = (f"sample-and-hold at h = {h:.6g} s: the margin N = {hold[0]:.4g} N/s² (at t = {rb.ts[j]:.4g} s) "
+                          f"exceeds α·√(Γ*/2) = {hold[1]:.4g} N/s² (Γ* = {level:.4g})")
+                level = 0.0
+            break
+        spin = need * 1.02
+    else:
+        reason = f"sample-and-hold at h = {h:.6g} s: no spin bound Ω is invariant (last tried {spin:.4g} rad/s)"
+        level = 0.0
+    bound = command_bound(k, rb.G, rb.jerk, rb.snap, spin, max(level, 0.0))
+    if level <= 0 and not reason:
         b0 = command_bound(k, rb.G[i], rb.jerk[i], rb.snap[i], spin, 0.0)
         reason = (f"at t = {rb.ts[i]:.4g} s even V2 = 0 gives |τ| ≤ {np.array2string(b0.torque, precision=4)} N·m, "
                   f"u ∈ [{float(b0.thrust_lo):.4g}, {float(b0.thrust_hi):.4g}] N")
-    return Certificate(limits, level, spin, rb, bound, _alpha(p), maps, p, reason)
+    return Certificate(limits, level, spin, rb, bound, alpha, maps, p, reason, h, hc, *hold)
+
+
+def _hold_terms(k, params, rb: ReferenceBounds, spin, level, h, hc):
+    """The hold chain at each sample, the reference's values maximised over the window ±h."""
+    dt = float(rb.ts[1] - rb.ts[0]) if rb.ts.size > 1 else h
+    w = int(np.ceil(h / dt)) if dt > 0 else 0
+    return hold_terms(k, hold_maps(params, error_maps(params)), params.inertia, window_min(rb.G, w), window_max(rb.G, w),
+                      window_max(rb.jerk, w), window_max(rb.snap, w), window_max(rb.snap5, w), spin, level, h, hc)
+
+
+def largest_sample_period(controller, limits: Limits, reference, *, t0=0.0, spin=0.0, horizon=None, points=8192,
+                          thrust_period=0.0, h_max=1.0, iterations=30) -> float:
+    """The largest h (s, bisection on a log scale between 1e-9 s and ``h_max``) that :func:`certify`
+    certifies with ``sample_period=h`` and ``thrust_period=min(thrust_period, h)``; 0 if none."""
+    def ok(h):
+        return certify(controller, limits, reference, t0=t0, spin=spin, horizon=horizon, points=points,
+                       sample_period=h, thrust_period=min(float(thrust_period), h)).level > 0
+    lo, hi = 1e-9, float(h_max)
+    if ok(hi):
+        return hi
+    if not ok(lo):
+        return 0.0
+    for _ in range(int(iterations)):
+        mid = np.sqrt(lo * hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return float(lo)

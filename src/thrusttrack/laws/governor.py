@@ -161,6 +161,8 @@ class Governor:
     points: int = 8192
     thrusts: tuple = (0.05, 0.15, 0.3, 0.5)
     screen_points: int = 2048
+    sample_period: float = 0.0    # s, the law sampled with τ, ü held (certify's sample-and-hold margin)
+    thrust_period: float = 0.0    # s, the plant's thrust held over this interval (≤ sample_period)
 
     def __post_init__(self):
         if not isinstance(self.limits, Limits):
@@ -245,7 +247,8 @@ class Governor:
         for k in sorted(np.nonzero(ok)[0], key=lambda k: -cands[k][0]):
             s, u0, q = cands[k]
             ref = GovernedReference(desired, s, q, t0)
-            cert = certify(controller, self.limits, ref, t0=t0, spin=spin, horizon=self.horizon, points=self.points)
+            cert = certify(controller, self.limits, ref, t0=t0, spin=spin, horizon=self.horizon, points=self.points,
+                           sample_period=self.sample_period, thrust_period=self.thrust_period)
             if cert.level > 0:
                 return Plan(controller.with_params(trajectory=ref), ref, Ext(jnp.asarray(u0), jnp.asarray(0.0)), cert)
         raise ParameterError("Governor.sigmas", "no candidate (σ, u0) is certified for this initial state "
