@@ -116,8 +116,10 @@ def test_allocation_matches_rotorpy():
 def test_quadrotor_guaranteed_rotor_thrusts_within_limits():
     """quadrotor-guaranteed: its [limits] box is the largest_box (rounded down, inside); every step,
     the rotor thrusts of the unclipped command through the mixer are in [0, 2.5] N; it settles."""
-    sc = tt.scenarios.load("quadrotor-guaranteed", overrides=["simulation.record_every=1", "governor.sigma_max=1.0"])
+    # σ tried from 1.5 down (the file: from 2.0): the same plan, σ = 1.3, found sooner
+    sc = tt.scenarios.load("quadrotor-guaranteed", overrides=["simulation.record_every=1", "governor.sigma_max=1.5"])
     setup = sc.build()
+    assert float(setup.controller.trajectory.sigma) == 1.3
     rot = quadrotor_rotors()
     box = largest_box(rot, 2.4525, 7.3575, shape=(0.003, 0.003, 0.005))
     lim = setup.plant.limits
@@ -129,7 +131,7 @@ def test_quadrotor_guaranteed_rotor_thrusts_within_limits():
     np.testing.assert_array_equal(np.asarray(res.torque), np.asarray(res.torque_cmd))
     t = np.asarray(res.t)
     err = np.linalg.norm(np.asarray(res.p) - np.asarray(res.p_d), axis=1)
-    assert err[0] > 3.0 and np.all(err[t >= 20.0] < 0.01)
+    assert err[0] > 3.0 and np.all(err[t >= 12.0] < 0.01)
 
 
 def test_basilisk_sampled_hold_certified_and_10hz_not():

@@ -1,6 +1,10 @@
 """The certificate of the guaranteed mode: a level set of V2 on which the law's own,
 unclipped commands are within the actuator bounds (docs/bounded.md §3).
 
+One concept: the certified level set and the claim built on it (the command bound, the
+sampled reference region, and — with ``sample_period`` — the sample-and-hold margin of
+:mod:`thrusttrack.laws.hold` folded into the same level).
+
 Notation: ζ = (z0, z1, z2) ∈ ℝ¹², V2 = ½ ζᵀHζ with H = blkdiag(P, I, I). For a linear map
 L, max{‖Lζ‖ : V2 ≤ Γ} = √(2Γ)·‖L H^{-1/2}‖₂ exactly. With the applied reference's
 G = ‖m p̈_a − f‖ ∈ [G_lo, G_hi], ‖p_a⁽³⁾‖ ≤ j, ‖p_a⁽⁴⁾‖ ≤ s and the spin |e·ω| ≤ Ω, every
@@ -382,7 +386,7 @@ def certify(controller, limits: Limits, reference, *, t0=0.0, spin=0.0, horizon=
                              float(p.rate_damping))
     maps = error_maps(p)
     k = bound_constants(p, maps)
-    spin = float(spin)
+    spin = spin0 = float(spin)
     rb = ReferenceBounds.of(reference, p, t0=t0, horizon=horizon, points=points, fifth=h > 0)
     alpha = _alpha(p)
     hold = (0.0, 0.0)
@@ -412,6 +416,9 @@ def certify(controller, limits: Limits, reference, *, t0=0.0, spin=0.0, horizon=
         b0 = command_bound(k, rb.G[i], rb.jerk[i], rb.snap[i], spin, 0.0)
         reason = (f"at t = {rb.ts[i]:.4g} s even V2 = 0 gives |τ| ≤ {np.array2string(b0.torque, precision=4)} N·m, "
                   f"u ∈ [{float(b0.thrust_lo):.4g}, {float(b0.thrust_hi):.4g}] N")
+        if spin > spin0:
+            reason = (f"sample-and-hold at h = {h:.6g} s needs the spin bound Ω = {spin:.4g} rad/s, and with it "
+                      + reason)
     return Certificate(limits, level, spin, rb, bound, alpha, maps, p, reason, h, hc, *hold)
 
 
