@@ -259,7 +259,7 @@ def test_in_loop_summary_equals_simresults_on_a_thrust_reversed_run():
 def _synthetic_records(rng, n):
     u = rng.normal(2.0, 3.0, size=n)
     return dict(t=np.arange(n) * 0.1, p=rng.normal(size=(n, 3)), p_d=rng.normal(size=(n, 3)) * 0.1,
-                u=u, thrust=np.clip(u, 0.5, 4.0), torque=rng.normal(size=(n, 3)),
+                u=u, thrust=np.clip(u, 0.5, 4.0), torque=rng.normal(size=(n, 3)), torque_cmd=rng.normal(size=(n, 3)),
                 V=np.abs(rng.normal(size=n)) + np.linspace(5, 0, n), heading_error=rng.normal(size=n))
 
 
@@ -273,7 +273,7 @@ def test_summary_reports_the_delivered_thrust_and_both_evaluations_of_the_reduct
     n = 40
     zeros3 = np.zeros((n, 3))
     series = dict(rec, v=zeros3, R=np.broadcast_to(np.eye(3), (n, 3, 3)), w=zeros3, u_dot=np.zeros(n),
-                  torque_cmd=rec["torque"], thrust_ddot=np.zeros(n), W=np.zeros(n), V_heading=np.zeros(n),
+                  thrust_ddot=np.zeros(n), W=np.zeros(n), V_heading=np.zeros(n),
                   v_d=zeros3, delta=zeros3, delta_w=zeros3)
     res = tt.SimResult.from_records(series, alive=True, t_fail=float("nan"))
     s = res.summary(settle_tol=1.0)

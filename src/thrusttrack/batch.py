@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import so3
+from . import summary as sm
 from ._pytree import replace
 from ._validate import finite_scalar
 from .body import State
@@ -37,7 +38,7 @@ from .checks import check_reference, check_step, fastest_rate
 from .errors import ParameterError, Status
 from .laws.extension import coerce_ext, start_ext
 from .laws.matrices import gain_matrix, lyapunov_P
-from .plant import Plant
+from .plant import Limits, Plant
 from .result import SimResult
 from .runsize import check_spec as check_run_size
 from .simulate import RunSpec, compiled_run, default_plant, observer_estimates, run
@@ -180,8 +181,8 @@ def _take(leaves, axes, treedef, i):
 
 def _batched_run(law_fn, leaves, *, treedef, axes, spec):
     def one(*lv):
-        params, traj, plant, s0, e0, t0, dt, tol = jax.tree.unflatten(treedef, lv)
-        return run(law_fn, params, traj, plant, s0, e0, t0, dt, spec, tol)
+        params, traj, plant, s0, e0, t0, dt, tol, acc0 = jax.tree.unflatten(treedef, lv)
+        return run(law_fn, params, traj, plant, s0, e0, t0, dt, spec, tol, acc0)
 
     return jax.vmap(one, in_axes=axes)(*leaves)
 
@@ -199,6 +200,8 @@ class BatchResult:
     records : dict of series (B, N, …) as in SimResult, or None with ``summary_only``.
     alive : (B,) bool; t_fail : (B,) s (nan if the case did not fail).
     compile_time, run_time : s (compile_time is 0 when the program was cached).
+    box_arrays : with ``box=``, dict of summary.BOX_FIELDS → (B,) or (B, 3) arrays: the
+        counts of the unclipped commands against the box over every step (else None).
     """
 
     summary_arrays: dict
@@ -209,6 +212,7 @@ class BatchResult:
     run_time: float
     dt: float
     control_rate: float | None
+    box_arrays: dict | None = None
     _plant: tuple = dataclasses.field(repr=False, default=())
     _params: tuple = dataclasses.field(repr=False, default=())
 
@@ -264,7 +268,7 @@ class BatchResult:
 def simulate_batch(controller, states0, *, t_final, dt, t0=0.0, ext0=None, params=None,
                    plants=None, trajectories=None, disturbances=None, limits=None, control_rate=None,
                    record_every: int = 1, summary_only: bool = False, settle_tol=0.01,
-                   unroll: int = 1, fold_stages: bool = False) -> BatchResult:
+                   unroll: int = 1, fold_stages: bool = False, box=None) -> BatchResult:
     """Simulate B closed loops of ``controller`` at once (one compiled, vmapped loop).
 
     Parameters
@@ -285,6 +289,11 @@ def simulate_batch(controller, states0, *, t_final, dt, t0=0.0, ext0=None, param
     unroll : lax.scan unroll factor of the loop over steps (speed only)
     fold_stages : RK4 stages 2–4 compiled as a loop: about half the compile time, a
         little more run time (see :func:`thrusttrack.simulate`)
+    box : a tt.Limits: count, at EVERY step (sample) and not only the records, where the
+        law's unclipped torque command leaves its torque box and u is at or beyond its
+        thrust range (``BatchResult.box_arrays``, :func:`thrusttrack.summary.box_counts`);
+        the summary is then folded over every step too. With ``summary_only`` it needs
+        ``record_every=1``.
 
     Returns
     -------
@@ -295,6 +304,14 @@ def simulate_batch(controller, states0, *, t_final, dt, t0=0.0, ext0=None, param
     if not isinstance(unroll, (int, np.integer)) or unroll < 1:
         raise ParameterError("unroll", "must be an integer ≥ 1", unroll)
     spec = spec._replace(records=not summary_only, summary=True, unroll=int(unroll), fold_stages=bool(fold_stages))
+    acc0 = None
+    if box is not None:
+        if not isinstance(box, Limits):
+            raise ParameterError("box", "must be a tt.Limits (the box the unclipped commands are counted against)", box)
+        if summary_only and spec.record_every > 1:
+            raise ParameterError("box", "counts every step: with summary_only=True give record_every=1", record_every)
+        acc0 = sm.fold_init(jnp, jnp.float64, box=box)
+        spec = spec._replace(fold_every=True)
     t0 = finite_scalar("t0", t0)
     settle_tol = finite_scalar("settle_tol", settle_tol, positive=True)
     if trajectories is None:
@@ -386,11 +403,12 @@ def simulate_batch(controller, states0, *, t_final, dt, t0=0.0, ext0=None, param
         ext = coerce_ext(ext0, params, field="ext0", obs0=None if started is None else started.obs, batch=B)
     e_axes = 0
 
-    args = (params, traj, plant, states, ext, jnp.asarray(t0), jnp.asarray(dt), jnp.asarray(settle_tol))
+    args = (params, traj, plant, states, ext, jnp.asarray(t0), jnp.asarray(dt), jnp.asarray(settle_tol), acc0)
     leaves, treedef = jax.tree.flatten(args)
     traj_n = len(jax.tree.leaves(traj))
     e_n = len(jax.tree.leaves(ext))
-    axes = tuple(p_axes + [t_axis] * traj_n + pl_axes + [s_axes] * 4 + [e_axes] * e_n + [None, None, None])
+    axes = tuple(p_axes + [t_axis] * traj_n + pl_axes + [s_axes] * 4 + [e_axes] * e_n + [None, None, None]
+                 + [None] * len(jax.tree.leaves(acc0)))
     if len(axes) != len(leaves):  # pragma: no cover - a structure this module does not know
         raise ParameterError("simulate_batch", "internal: axes and arguments disagree")
     leaves = [jnp.asarray(x) for x in leaves]
@@ -401,6 +419,8 @@ def simulate_batch(controller, states0, *, t_final, dt, t0=0.0, ext0=None, param
     rt = time.perf_counter() - tic
 
     summary = {k: np.asarray(v) for k, v in out.pop("summary").items()}
+    fold = out.pop("fold", None)   # the accumulator over every step's start (before the final record)
+    box_arrays = None if box is None else {k: np.asarray(v) for k, v in sm.box_counts(fold).items()}
     records = None
     if spec.records:
         records = jax.tree.map(np.asarray, out)
@@ -410,5 +430,5 @@ def simulate_batch(controller, states0, *, t_final, dt, t0=0.0, ext0=None, param
         a.setflags(write=False)
     pl_leaves, pl_td = jax.tree.flatten(plant)
     return BatchResult(summary_arrays=summary, records=records, alive=np.asarray(alive), t_fail=np.asarray(t_fail),
-                       compile_time=ct, run_time=rt, dt=dt, control_rate=control_rate,
+                       compile_time=ct, run_time=rt, dt=dt, control_rate=control_rate, box_arrays=box_arrays,
                        _plant=(pl_leaves, pl_axes, pl_td), _params=(p_leaves, p_axes, jax.tree.structure(params)))

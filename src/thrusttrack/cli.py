@@ -98,6 +98,8 @@ def _add_sweep(sub):
                    help="initial attitude error bound in degrees; 180 = uniform on SO(3) (default)")
     w.add_argument("--position-error", type=float, default=1.0, help="radius of the initial position error ball, m (default 1)")
     w.add_argument("--velocity-error", type=float, default=0.0, help="radius of the initial velocity error ball, m/s (default 0)")
+    w.add_argument("--body-rate", type=float, default=0.0,
+                   help="radius of the ball of initial body rates around the scenario's, rad/s, uniform (default 0)")
     w.add_argument("--disturbance", type=float, default=0.0,
                    help="bound of a band-limited random unknown force per case, N (default 0: none)")
     w.add_argument("--tol", type=float, default=0.01, help="converged: final position error below this, m (default 0.01)")
@@ -364,7 +366,7 @@ def _sweep(args, out, err) -> int:
 
     spec = SweepSpec(n=args.n, seed=args.seed, chunk=args.chunk, max_attitude_deg=args.max_attitude_deg,
                      position_error=args.position_error, velocity_error=args.velocity_error,
-                     disturbance=args.disturbance, tol=args.tol)
+                     disturbance=args.disturbance, tol=args.tol, body_rate=args.body_rate)
     if args.replay is not None and not 0 <= args.replay < spec.n:
         from .errors import ParameterError
 
@@ -430,12 +432,29 @@ def _sweep(args, out, err) -> int:
     if not args.quiet:
         print(f"sweep           {scn.name}: {s['n']} cases, seed {s['seed']}, {time.perf_counter() - tic:.1f} s\n"
               f"converged       {s['converged_fraction']:.2%} (final error < {s['tol_m']:g} m, finite, u ≥ 0)\n"
+              f"{_sweep_lines(s)}"
               f"thrust reversed {s['thrust_reversed_fraction']:.2%}; ended at a thrust limit {s['ended_at_thrust_limit_fraction']:.2%}\n"
               f"non-finite      {s['nonfinite_count']}\n"
               f"worst case      {s['worst'][0]['case']} (final error {s['worst'][0]['final_error_m']:.3g} m); "
               f"replay: thrusttrack sweep {args.scenario} --n {spec.n} --seed {spec.seed} --replay {s['worst'][0]['case']}\n"
               f"outputs         {dest}/ (summary.json, results.npz, worst.csv, basin.png, chunks/)", file=out)
     return EXIT_OK if s["nonfinite_count"] == 0 else EXIT_FAILED_RUN
+
+
+def _sweep_lines(s) -> str:
+    """The sweep summary's settle, clip and violation lines (every step, not only records)."""
+    q = lambda d, unit: (f"median {d['median']:.4g} / 90 % {d['p90']:.4g} / max {d['max']:.4g} {unit}"  # noqa: E731
+                         if d.get("count") else "none")
+    c, v = s["clip_time_s"], s["unclipped_command_violations"]
+    lines = [f"settled         {s['settled_fraction']:.2%}; settle time {q(s['settle_time_s'], 's')}",
+             f"RMS error       {q(s['rms_error_m'], 'm')}",
+             f"clip active     {c.get('cases_clipping', 0)} cases; time {q(c, 's')}",
+             f"unclipped cmd   outside the limits at {v['torque_steps']} steps (torque), {v['thrust_steps']} (thrust), "
+             f"in {v['cases']} cases"]
+    if "governor" in s:
+        g = s["governor"]
+        lines.append(f"governor        {g['not_planned']} cases not planned; sigma {q(g['sigma_1_per_s'], '1/s')}")
+    return "".join(line + "\n" for line in lines)
 
 
 def _replay(args, out, err, scn, spec) -> int:

@@ -21,6 +21,13 @@ Definitions (over the record times up to a failure):
 
 The status (``THRUST_REVERSED`` when the thrust state u went below 0) is decided from
 u, by :func:`status_code`.
+
+A **box** (``fold_init(..., box=limits)``) adds counts that the fold keeps beside the
+summary, read with :func:`box_counts`: at how many folded samples the law's *unclipped*
+torque command leaves |τ_i| ≤ τ_max,i, and the thrust state u is at or beyond
+[thrust_min, thrust_max] (on a plant with these limits u is projected onto the range, so a
+command that would leave it shows as u held at a bound), the peak |τ_cmd,i|, the range of
+u and the largest V. With ``RunSpec(fold_every=True)`` the samples are every step.
 """
 
 from __future__ import annotations
@@ -30,7 +37,11 @@ import numpy as np
 from .errors import Status
 
 __all__ = ["SUMMARY_FIELDS", "FOLDS", "RISE_RTOL", "RISE_ATOL_V0", "terms", "reduce_series",
-           "fold_init", "fold", "fold_finish", "status_code", "monotone_violation"]
+           "fold_init", "fold", "fold_finish", "status_code", "monotone_violation", "box_counts", "BOX_FIELDS"]
+
+# what box_counts returns (per run)
+BOX_FIELDS = ("steps", "torque_outside_steps", "thrust_outside_steps", "outside_steps", "peak_torque_cmd_Nm",
+              "min_u_N", "max_u_N", "V_max")
 
 # The summary fields a compiled run returns (SimResult.summary has these and more).
 SUMMARY_FIELDS = ("status", "t_fail", "final_position_error_m", "rms_position_error_m",
@@ -95,14 +106,24 @@ def reduce_series(series: dict, settle_tol: float, t, rms_select=None) -> dict:
     return _fields(acc, n_rms, rise, last_above, n, lambda k: float(t[k]), np)
 
 
-def fold_init(xp, dtype):
-    """The empty accumulator of :func:`fold`."""
+def fold_init(xp, dtype, box=None):
+    """The empty accumulator of :func:`fold`. ``box``: a ``tt.Limits`` whose box the
+    unclipped commands are counted against (:func:`box_counts`); None: the unbounded box."""
     z = xp.zeros((), dtype)
     ident = {"last": z, "first": z, "sum": z, "max": xp.asarray(-xp.inf, dtype), "min": xp.asarray(xp.inf, dtype)}
     acc = {name: ident[op] for name, (term, op) in FOLDS.items()}
     acc["torque_peak"] = xp.full(3, -xp.inf, dtype)
     acc.update(n=xp.zeros((), xp.int32), rise=xp.asarray(-xp.inf, dtype), last_above=xp.asarray(-1, xp.int32),
                first_reversed=xp.asarray(-1, xp.int32))
+    if box is None:
+        tm, lo, hi = xp.full(3, xp.inf, dtype), xp.asarray(-xp.inf, dtype), xp.asarray(xp.inf, dtype)
+    else:
+        tm = xp.broadcast_to(xp.asarray(np.asarray(box.torque_max), dtype), (3,))
+        lo, hi = xp.asarray(np.asarray(box.thrust_min), dtype), xp.asarray(np.asarray(box.thrust_max), dtype)
+    acc.update(box_torque=tm, box_lo=lo, box_hi=hi, n_torque_out=xp.zeros((), xp.int32),
+               n_thrust_out=xp.zeros((), xp.int32), n_out=xp.zeros((), xp.int32),
+               torque_cmd_peak=xp.full(3, -xp.inf, dtype), u_max=xp.asarray(-xp.inf, dtype),
+               V_max=xp.asarray(-xp.inf, dtype))
     return acc
 
 
@@ -118,7 +139,27 @@ def fold(acc: dict, rec: dict, keep, settle_tol, xp):
     new.update(n=acc["n"] + 1, rise=xp.where(first, acc["rise"], xp.maximum(acc["rise"], rise)),
                last_above=xp.where(tm["err"] >= settle_tol, acc["n"], acc["last_above"]),
                first_reversed=xp.where((acc["first_reversed"] < 0) & (tm["u"] < 0.0), acc["n"], acc["first_reversed"]))
+    tau_cmd = xp.abs(rec["torque_cmd"])
+    t_out = xp.any(tau_cmd > acc["box_torque"])
+    u_out = (tm["u"] <= acc["box_lo"]) | (tm["u"] >= acc["box_hi"])
+    one = xp.ones((), xp.int32)
+    new.update(box_torque=acc["box_torque"], box_lo=acc["box_lo"], box_hi=acc["box_hi"],
+               n_torque_out=acc["n_torque_out"] + xp.where(t_out, one, 0 * one),
+               n_thrust_out=acc["n_thrust_out"] + xp.where(u_out, one, 0 * one),
+               n_out=acc["n_out"] + xp.where(t_out | u_out, one, 0 * one),
+               torque_cmd_peak=xp.maximum(acc["torque_cmd_peak"], tau_cmd), u_max=xp.maximum(acc["u_max"], tm["u"]),
+               V_max=xp.maximum(acc["V_max"], V))
     return {k: xp.where(keep, new[k], acc[k]) for k in acc}
+
+
+def box_counts(acc: dict) -> dict:
+    """The counts of a folded box (fields :data:`BOX_FIELDS`, leading axes kept): ``steps``
+    folded; at how many of them the unclipped torque command was outside the box
+    (``torque_outside_steps``), u at or beyond the thrust range (``thrust_outside_steps``),
+    either (``outside_steps``: the clip active); the peak |τ_cmd,i| (3,), u's range and V's max."""
+    return dict(steps=acc["n"], torque_outside_steps=acc["n_torque_out"], thrust_outside_steps=acc["n_thrust_out"],
+                outside_steps=acc["n_out"], peak_torque_cmd_Nm=acc["torque_cmd_peak"], min_u_N=acc["u_min"],
+                max_u_N=acc["u_max"], V_max=acc["V_max"])
 
 
 def fold_finish(acc: dict, t0, record_dt, xp) -> dict:

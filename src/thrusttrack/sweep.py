@@ -3,11 +3,18 @@
 One concept: the Monte Carlo sweep (case drawing, the chunk store and its resumption, replay).
 
 A sweep samples N initial conditions around a scenario (attitude uniform on SO(3) or
-within a maximum angle, position and velocity errors uniform in balls of stated radii,
-optionally a band-limited unknown force per case), runs them batched
+within a maximum angle, position and velocity errors and the body rate uniform in balls
+of stated radii, optionally a band-limited unknown force per case), runs them batched
 (:func:`thrusttrack.simulate_batch`, ``vmap`` over the closed loop of :func:`thrusttrack.simulate`), and reduces each run to
 a row of summaries: final and maximum position error, minimum and final thrust, time
-at the thrust limits, non-finite flag and failure time.
+at the thrust limits, non-finite flag and failure time; and, folded at every step (not
+only the records), the settle time, the RMS error, the time the clip is active and the
+steps at which the law's unclipped command leaves the plant's limits.
+
+A scenario in the guaranteed mode (``[governor]``, docs/bounded.md) gives every case its
+own governor plan (its σ, u0 and applied reference depend on the initial state), planned
+for the whole chunk at once (:meth:`thrusttrack.laws.governor.Governor.plan_batch`); a
+case with no certified plan is not flown (``planned`` False) and does not converge.
 
 Case ``i`` is drawn from ``numpy.random.default_rng([seed, i])`` alone, so any case
 can be replayed by itself (``replay``), and the cases do not depend on the chunking.
@@ -44,13 +51,18 @@ from .body import State
 from .disturbances import BandLimited, Sum
 from .errors import ParameterError
 from .outputs import atomic_file
-from .plant import Plant
+from .plant import Limits, Plant
 from .simulate import RunSpec
 
 __all__ = ["SweepSpec", "SweepResult", "sample_case", "case_scenario", "run_sweep", "replay", "load_results"]
 
 FIELDS = ("final_error", "max_error_late", "min_u", "final_u", "frac_u_min", "frac_u_max", "ends_at_limit",
-          "nonfinite", "t_fail", "final_V", "tilt0_deg", "angle0_deg", "pos0_error")
+          "nonfinite", "t_fail", "final_V", "tilt0_deg", "angle0_deg", "pos0_error", "rate0",
+          # folded at every step (thrusttrack.summary.box_counts against the plant's limits)
+          "settle_time", "rms_error", "clip_time", "torque_violation_steps", "thrust_violation_steps",
+          "peak_torque_cmd", "u_lo", "u_hi", "V_initial", "V_max",
+          # the guaranteed mode (nan / False otherwise)
+          "governed", "planned", "sigma", "u0", "level")
 MAX_RECORDS = 200
 
 
@@ -61,6 +73,9 @@ class SweepSpec:
     n : number of cases ≥ 1; seed : integer ≥ 0; chunk : cases per batched chunk ≥ 1
     max_attitude_deg : attitude error bound, (0, 180]; 180 means uniform on SO(3)
     position_error, velocity_error : radii (m, m/s) of the uniform balls around p_d(0), ṗ_d(0)
+    body_rate : radius (rad/s) of the uniform ball of body rates around the scenario's
+        initial ω (0: the scenario's ω); drawn after the other draws of a case, so the
+        attitudes, positions, velocities and forces do not depend on it
     disturbance : bound (N) of a band-limited random unknown force per case (0: none)
     tol : m; a case converged if it ends finite, with u ≥ 0 and position error < tol
     """
@@ -73,6 +88,7 @@ class SweepSpec:
     velocity_error: float = 0.0
     disturbance: float = 0.0
     tol: float = 0.01
+    body_rate: float = 0.0
 
     def __post_init__(self):
         for name, lo in (("n", 1), ("seed", 0), ("chunk", 1)):
@@ -85,6 +101,7 @@ class SweepSpec:
         finite_scalar("--position-error", self.position_error, nonneg=True)
         finite_scalar("--velocity-error", self.velocity_error, nonneg=True)
         finite_scalar("--disturbance", self.disturbance, nonneg=True)
+        finite_scalar("--body-rate", self.body_rate, nonneg=True)
         finite_scalar("--tol", self.tol, positive=True)
 
     @property
@@ -98,10 +115,20 @@ def _ball(rng, radius):
     return d / n * radius * rng.uniform() ** (1.0 / 3.0) if n > 0 else np.zeros(3)
 
 
+def _desired(traj):
+    """The path the user asked for (a governed reference's desired path, docs/bounded.md)."""
+    from .laws.governor import GovernedReference
+
+    return traj.desired if isinstance(traj, GovernedReference) else traj
+
+
 def sample_case(setup, spec: SweepSpec, i: int):
-    """(state0, disturbance or None) of case ``i``: a pure function of (seed, i)."""
+    """(state0, disturbance or None) of case ``i``: a pure function of (seed, i). The balls
+    are around the DESIRED path's p_d(0), ṗ_d(0) (also in the guaranteed mode, whose applied
+    reference starts on the scenario's own vehicle), so a scenario and its guaranteed twin
+    draw the same states from the same seed."""
     rng = np.random.default_rng([spec.seed, i])
-    traj = setup.controller.trajectory
+    traj = _desired(setup.controller.trajectory)
     ref0 = np.asarray(traj.derivatives(0.0))  # scenarios start at t = 0
     base = setup.state0
     if spec.max_attitude_deg >= 180.0:
@@ -113,7 +140,10 @@ def sample_case(setup, spec: SweepSpec, i: int):
     dist = None
     if spec.disturbance > 0:
         dist = BandLimited(bound=spec.disturbance, band=(0.05, 1.0), seed=int(rng.integers(0, 2**31 - 1)))
-    return State(p, v, np.asarray(R), np.asarray(base.w, dtype=float)), dist
+    w = np.asarray(base.w, dtype=float)
+    if spec.body_rate > 0:
+        w = w + _ball(rng, spec.body_rate)
+    return State(p, v, np.asarray(R), w), dist
 
 
 def _plant_for(plant: Plant, dist):
@@ -150,16 +180,33 @@ def run_chunk(setup, spec: SweepSpec, k: int) -> dict:
     ctrl, plant = setup.controller, setup.plant
     sim = dict(setup.sim)
     t_final = float(sim["t_final"])
+    rate = sim.get("control_rate")
+    step = float(sim["dt"]) if rate is None else 1.0 / float(rate)   # one folded sample
     plants = [_plant_for(plant, c[1]) for c in cases] if spec.disturbance > 0 else plant
     trajs = ext0 = None
-    desired = ctrl.trajectory  # the tilt is measured against the desired path's force
-    if setup.governor is not None:
-        desired = ctrl.trajectory.desired  # the guaranteed mode: each case its own plan
-        plans = [setup.governor.plan(ctrl, c[0]) for c in cases]
-        trajs = [pl.reference for pl in plans]
-        ext0 = (np.array([float(pl.ext0.u) for pl in plans]), np.zeros(len(plans)))
-    res = simulate_batch(ctrl, [c[0] for c in cases], plants=plants, trajectories=trajs, ext0=ext0, t_final=t_final,
-                         dt=float(sim["dt"]), control_rate=sim.get("control_rate"), record_every=_record_every(setup))
+    desired = _desired(ctrl.trajectory)  # the tilt and offset are measured against the desired path
+    B = len(cases)
+    governed = setup.governor is not None
+    planned = np.zeros(B, dtype=bool)
+    sigma, u0, level = np.full(B, np.nan), np.full(B, np.nan), np.full(B, np.nan)
+    if governed:  # the guaranteed mode: each case its own plan, planned for the chunk at once
+        plans = setup.governor.plan_batch(ctrl, [c[0] for c in cases])
+        planned = np.array([pl is not None for pl in plans])
+        if not planned.any():  # nothing to fly: every row is a failure to plan
+            return _unplanned_rows(setup, spec, cases, idx, real, desired)
+        stand_in = plans[int(np.argmax(planned))]
+        flown = [pl if pl is not None else stand_in for pl in plans]  # an unplanned case flies a stand-in, not counted
+        trajs = [pl.reference for pl in flown]
+        ext0 = (np.array([float(pl.ext0.u) for pl in flown]), np.zeros(B))
+        for b, pl in enumerate(plans):
+            if pl is not None:
+                sigma[b], u0[b], level[b] = pl.sigma, float(pl.ext0.u), pl.certificate.level
+    states = [c[0] for c in cases]
+    if governed and not planned.all():
+        states = [s if ok else states[int(np.argmax(planned))] for s, ok in zip(states, planned)]
+    res = simulate_batch(ctrl, states, plants=plants, trajectories=trajs, ext0=ext0, t_final=t_final,
+                         dt=float(sim["dt"]), control_rate=rate, record_every=_record_every(setup),
+                         box=plant.limits if plant.limits is not None else Limits())
     recs, alive, t_fail = res.records, res.alive, res.t_fail
     alive, t_fail = np.asarray(alive), np.asarray(t_fail)
     err = np.linalg.norm(recs["p"] - recs["p_d"], axis=-1)  # (B, T)
@@ -169,6 +216,7 @@ def run_chunk(setup, spec: SweepSpec, k: int) -> dict:
     u = recs["u"]
     lo_u = float(lim.thrust_min) if lim is not None else -np.inf
     hi_u = float(lim.thrust_max) if lim is not None else np.inf
+    sm, bx = res.summary_arrays, res.box_arrays
     rows = {
         "index": idx[real],
         "final_error": err[:, -1],
@@ -181,11 +229,60 @@ def run_chunk(setup, spec: SweepSpec, k: int) -> dict:
         "nonfinite": ~alive,
         "t_fail": t_fail,
         "final_V": recs["V"][:, -1],
+        **_initial_rows(setup, cases, desired),
+        "settle_time": np.asarray(sm["settle_time_s"], dtype=float),
+        "rms_error": np.asarray(sm["rms_position_error_m"], dtype=float),
+        "clip_time": np.asarray(bx["outside_steps"], dtype=float) * step,
+        "torque_violation_steps": np.asarray(bx["torque_outside_steps"], dtype=np.int64),
+        "thrust_violation_steps": np.asarray(bx["thrust_outside_steps"], dtype=np.int64),
+        "peak_torque_cmd": np.max(np.asarray(bx["peak_torque_cmd_Nm"]), axis=1),
+        "u_lo": np.asarray(bx["min_u_N"], dtype=float),
+        "u_hi": np.asarray(bx["max_u_N"], dtype=float),
+        "V_initial": np.asarray(sm["V_initial"], dtype=float),
+        "V_max": np.asarray(bx["V_max"], dtype=float),
+        "governed": np.full(B, governed),
+        "planned": planned,
+        "sigma": sigma, "u0": u0, "level": level,
+    }
+    if governed:  # a case without a plan was not flown: its run rows are a failure, not the stand-in's
+        for f in _RUN_FIELDS:
+            rows[f] = _unflown(rows[f], planned)
+        rows["nonfinite"] = rows["nonfinite"] & planned
+    return {k_: (v[real] if k_ != "index" else v) for k_, v in rows.items()}
+
+
+# the rows of a flown run (a case the guaranteed mode cannot plan has none)
+_RUN_FIELDS = ("final_error", "max_error_late", "min_u", "final_u", "frac_u_min", "frac_u_max", "ends_at_limit",
+               "t_fail", "final_V", "settle_time", "rms_error", "clip_time", "torque_violation_steps",
+               "thrust_violation_steps", "peak_torque_cmd", "u_lo", "u_hi", "V_initial", "V_max")
+
+
+def _unflown(a, planned):
+    a = np.array(a)
+    fill = False if a.dtype == bool else (-1 if a.dtype.kind == "i" else np.nan)
+    a[~planned] = fill
+    return a
+
+
+def _initial_rows(setup, cases, desired):
+    ctrl = setup.controller
+    return {
         "tilt0_deg": np.array([_tilt_deg(ctrl.params, desired, c[0]) for c in cases]),
         "angle0_deg": np.array([np.degrees(np.linalg.norm(np.asarray(so3.log(np.asarray(setup.state0.R).T @ c[0].R))))
                                 for c in cases]),
-        "pos0_error": np.array([np.linalg.norm(c[0].p - np.asarray(ctrl.trajectory.derivatives(0.0))[0]) for c in cases]),
+        "pos0_error": np.array([np.linalg.norm(c[0].p - np.asarray(desired.derivatives(0.0))[0]) for c in cases]),
+        "rate0": np.array([np.linalg.norm(np.asarray(c[0].w) - np.asarray(setup.state0.w)) for c in cases]),
     }
+
+
+def _unplanned_rows(setup, spec, cases, idx, real, desired):
+    B = len(cases)
+    no = np.zeros(B, dtype=bool)
+    rows = {f: _unflown(np.zeros(B, dtype=np.int64 if f.endswith("_steps") else (bool if f == "ends_at_limit" else float)),
+                        no) for f in _RUN_FIELDS}
+    rows.update(index=idx[real], nonfinite=no.copy(), governed=np.ones(B, dtype=bool), planned=no.copy(),
+                sigma=np.full(B, np.nan), u0=np.full(B, np.nan), level=np.full(B, np.nan),
+                **_initial_rows(setup, cases, desired))
     return {k_: (v[real] if k_ != "index" else v) for k_, v in rows.items()}
 
 
@@ -265,14 +362,35 @@ class SweepResult:
         r = self.rows
         return (~r["nonfinite"]) & (r["final_error"] < self.spec.tol) & (r["min_u"] >= 0.0)
 
+    @property
+    def settled(self) -> np.ndarray:
+        """Converged, and the error stays below 1 cm from a time on (the summary's settle time, every step)."""
+        return self.converged & np.isfinite(self.rows["settle_time"])
+
+    @property
+    def mode(self) -> str:
+        return "guaranteed" if bool(np.any(self.rows["governed"])) else "law"
+
     def summary(self, n_worst: int = 10) -> dict:
         r, n = self.rows, self.spec.n
         reversed_ = (~r["nonfinite"]) & (r["final_u"] < 0)
-        order = np.argsort(np.where(r["nonfinite"], np.inf, r["final_error"]))[::-1][:n_worst]
-        return {
-            "n": n, "seed": self.spec.seed,
+        order = np.argsort(np.where(r["nonfinite"] | ~np.isfinite(r["final_error"]), np.inf, r["final_error"]))[::-1][:n_worst]
+        flown = np.isfinite(r["clip_time"])
+        st = r["settle_time"][self.settled]
+        viol_t, viol_u = r["torque_violation_steps"][flown], r["thrust_violation_steps"][flown]
+        out = {
+            "n": n, "seed": self.spec.seed, "mode": self.mode,
             "converged_fraction": float(np.mean(self.converged)),
             "tol_m": self.spec.tol,
+            "settled_fraction": float(np.mean(self.settled)),
+            "settle_time_s": _quantiles(st),
+            "rms_error_m": _quantiles(r["rms_error"][flown]),
+            "clip_time_s": dict(_quantiles(r["clip_time"][flown]), cases_clipping=int(np.sum(r["clip_time"][flown] > 0))),
+            "unclipped_command_violations": {
+                "torque_steps": int(viol_t.sum()), "thrust_steps": int(viol_u.sum()),
+                "cases": int(np.sum((viol_t > 0) | (viol_u > 0))),
+                "peak_torque_cmd_Nm": float(np.max(r["peak_torque_cmd"][flown])) if flown.any() else None,
+                "u_range_N": [float(np.min(r["u_lo"][flown])), float(np.max(r["u_hi"][flown]))] if flown.any() else None},
             "thrust_reversed_fraction": float(np.mean(reversed_)),
             "ended_at_thrust_limit_fraction": float(np.mean((~r["nonfinite"]) & r["ends_at_limit"])),
             "nonfinite_count": int(np.sum(r["nonfinite"])),
@@ -281,6 +399,25 @@ class SweepResult:
                        "min_u_N": float(r["min_u"][i]), "nonfinite": bool(r["nonfinite"][i])} for i in order],
             "spec": dataclasses.asdict(self.spec),
         }
+        if self.mode == "guaranteed":
+            ok = r["planned"]
+            out["governor"] = {
+                "not_planned": int(np.sum(~ok)), "sigma_1_per_s": _quantiles(r["sigma"][ok]),
+                "level": _quantiles(r["level"][ok]),
+                # the certified set is invariant: V2 ≤ V2(0) ≤ Γ* along the run (V2(0) = 0 by construction)
+                "V_initial_max": float(np.max(r["V_initial"][ok])) if ok.any() else None,
+                "V_max_over_level_max": float(np.max(r["V_max"][ok] / r["level"][ok])) if ok.any() else None}
+        return out
+
+
+def _quantiles(a) -> dict:
+    """count, min, 5 %, median, 90 %, 95 %, max and mean of ``a`` (only the count on an empty set)."""
+    a = np.asarray(a, dtype=float)
+    if a.size == 0:
+        return dict(count=0)
+    q = np.quantile(a, [0.0, 0.05, 0.5, 0.9, 0.95, 1.0])
+    return dict(count=int(a.size), min=float(q[0]), p5=float(q[1]), median=float(q[2]), p90=float(q[3]),
+                p95=float(q[4]), max=float(q[5]), mean=float(np.mean(a)))
 
 
 def load_results(out_dir: str, spec: SweepSpec) -> SweepResult:

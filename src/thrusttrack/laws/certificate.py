@@ -202,8 +202,9 @@ def command_bound(k: BoundConstants, G, jerk, snap, spin, level, xp=np) -> Comma
 
 def within(bound: CommandBound, limits: Limits, xp=np):
     """Per sample: the bound is within the limits."""
+    # the limits as xp arrays: a NumPy bound compared with JAX arrays would run as JAX ops, one dispatch each
     return (xp.all(bound.torque <= xp.asarray(limits.torque_max), axis=-1)
-            & (bound.thrust_lo >= limits.thrust_min) & (bound.thrust_hi <= limits.thrust_max))
+            & (bound.thrust_lo >= xp.asarray(limits.thrust_min)) & (bound.thrust_hi <= xp.asarray(limits.thrust_max)))
 
 
 def levels(k: BoundConstants, rb: ReferenceBounds, spin: float, limits: Limits) -> np.ndarray:

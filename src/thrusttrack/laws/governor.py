@@ -41,7 +41,11 @@ from ..plant import Limits
 from ..trajectories.base import Trajectory, taylor_derivatives
 from .extension import Ext
 
-__all__ = ["GovernedReference", "Governor", "Plan", "initial_correction", "correction_cubic"]
+COARSE_POINTS = 256   # the plan's first screening stage: about this many of the grid's times
+FINE_BATCH = 4        # the plan's second stage: survivors per case screened on the whole grid at once
+
+__all__ = ["GovernedReference", "Governor", "Plan", "initial_correction", "correction_cubic", "correction_cubics",
+           "correction_derivatives", "screen_batch", "screen_grid"]
 
 
 def correction_cubic(sigma, xi0):
@@ -226,30 +230,137 @@ class Governor:
         The candidates are screened together on a grid of ``screen_points`` samples; the
         chosen one is certified again on ``points`` samples (the returned certificate).
         Raises ParameterError (field ``Governor.sigmas``) when no candidate is certified
-        for this initial state.
+        for this initial state. The same computation as :meth:`plan_batch` for one state.
         """
-        from .certificate import certify, screen
+        plan = self.plan_batch(controller, [state0], t0=t0)[0]
+        if plan is None:
+            raise ParameterError("Governor.sigmas", "no candidate (σ, u0) is certified for this initial state "
+                                 f"(σ down to {self.sigmas[-1]:g} 1/s)", self.sigmas)
+        return plan
 
-        state0 = validate_state(state0)
+    def plan_batch(self, controller, states0, *, t0=0.0) -> list:
+        """:meth:`plan` for each of B initial states: a list of B Plans (None where no
+        candidate is certified). The B × C candidates are screened in one compiled call
+        (:func:`screen_batch`, the closed-form derivatives of the correction); each case's
+        fastest screened candidate is then certified on ``points`` samples."""
+        from .certificate import certify
+
+        states0 = [validate_state(s) for s in states0]
         desired = _desired(controller)
         params = controller.params
-        spin = _spin(controller, state0)
-        cands = []
-        for u0 in self.thrust_candidates(params, desired, t0, state0):
-            xi0 = initial_correction(params, desired, t0, state0, u0)
-            cands += [(s, u0, np.asarray(correction_cubic(s, xi0))) for s in self.sigmas]
-        template = GovernedReference(desired, cands[0][0], cands[0][2], t0)
-        ok = screen(controller, self.limits, template, [c[0] for c in cands], np.stack([c[2] for c in cands]),
-                    spin, t0=t0, points=self.screen_points)
-        # the fastest screened candidate first (ties: the order of the u0 candidates)
-        for k in sorted(np.nonzero(ok)[0], key=lambda k: -cands[k][0]):
-            s, u0, q = cands[k]
-            ref = GovernedReference(desired, s, q, t0)
-            cert = certify(controller, self.limits, ref, t0=t0, spin=spin, horizon=self.horizon, points=self.points)
-            if cert.level > 0:
-                return Plan(controller.with_params(trajectory=ref), ref, Ext(jnp.asarray(u0), jnp.asarray(0.0)), cert)
-        raise ParameterError("Governor.sigmas", "no candidate (σ, u0) is certified for this initial state "
-                             f"(σ down to {self.sigmas[-1]:g} 1/s)", self.sigmas)
+        sig = np.asarray(self.sigmas, dtype=float)
+        cands, qs, spins = [], [], []
+        for s0 in states0:
+            us = self.thrust_candidates(params, desired, t0, s0)
+            xis = np.stack([initial_correction(params, desired, t0, s0, u0) for u0 in us])   # (U, 4, 3)
+            q = correction_cubics(sig, xis)                                                   # (U, S, 4, 3)
+            cands.append([(s, u0) for u0 in us for s in sig])
+            qs.append(q.reshape(-1, 4, 3))
+            spins.append(_spin(controller, s0))
+        B = len(states0)
+        width = max(len(c) for c in cands)
+        Q = np.zeros((B, width, 4, 3))
+        S = np.tile(sig[:1], (B, width))
+        live = np.zeros((B, width), dtype=bool)
+        for i, (c, q) in enumerate(zip(cands, qs)):   # pad to a common width (a padded entry never counts)
+            Q[i, :len(c)] = q
+            S[i, :len(c)] = [x[0] for x in c]
+            live[i, :len(c)] = True
+        spins = np.asarray(spins)
+        fine = screen_grid(sig, t0, self.screen_points)
+        stride = max(1, fine.size // COARSE_POINTS)
+        # stage 1, every candidate on every stride-th time of the grid: a necessary condition
+        # (a candidate that fails there fails on the grid)
+        coarse = screen_batch(controller, self.limits, desired, S, Q, spins, fine[::stride], t0=t0) & live
+        order = [sorted(np.nonzero(coarse[i])[0], key=lambda k: -S[i, k]) for i in range(B)]   # stable: u0 order
+        plans, pos = [None] * B, [0] * B
+        todo = [i for i in range(B) if order[i]]
+        while todo:
+            # stage 2, each open case's next FINE_BATCH survivors (fastest first) on the whole grid
+            pick = np.zeros((B, FINE_BATCH), dtype=int)
+            for i in todo:
+                nxt = order[i][pos[i]:pos[i] + FINE_BATCH]
+                pick[i, :len(nxt)] = nxt
+                pick[i, len(nxt):] = nxt[-1]
+            rows = np.arange(B)[:, None]
+            ok = screen_batch(controller, self.limits, desired, S[rows, pick], Q[rows, pick], spins, fine, t0=t0)
+            still = []
+            for i in todo:
+                nxt = order[i][pos[i]:pos[i] + FINE_BATCH]
+                for j, k in enumerate(nxt):
+                    if not ok[i, j]:
+                        continue
+                    s, u0 = cands[i][k]
+                    ref = GovernedReference(desired, s, Q[i, k], t0)
+                    cert = certify(controller, self.limits, ref, t0=t0, spin=spins[i], horizon=self.horizon,
+                                   points=self.points)
+                    if cert.level > 0:
+                        plans[i] = Plan(controller.with_params(trajectory=ref), ref,
+                                        Ext(jnp.asarray(u0), jnp.asarray(0.0)), cert)
+                        break
+                pos[i] += len(nxt)
+                if plans[i] is None and pos[i] < len(order[i]):
+                    still.append(i)
+            todo = still
+        return plans
+
+
+def correction_cubics(sigmas, xi0s) -> np.ndarray:
+    """:func:`correction_cubic` on the host for every σ (S,) and ξ0 (U, 4, 3): (U, S, 4, 3)."""
+    sig = np.asarray(sigmas, dtype=float)[None, :, None]
+    xi = np.asarray(xi0s, dtype=float)[:, None]
+    return np.stack([sum(comb(k, j) * sig ** (k - j) * xi[:, :, j] for j in range(k + 1)) for k in range(4)], axis=2)
+
+
+def correction_derivatives(sigma, q, tau):
+    """(len(tau), 5, 3): c, ċ, …, c⁽⁴⁾ of c = e^{−στ} q(τ) in closed form (Leibniz:
+    c⁽ᵏ⁾ = e^{−στ} Σ_j C(k, j)(−σ)^{k−j} q⁽ʲ⁾(τ), q the cubic with q⁽ʲ⁾(0) = q[j])."""
+    t = tau[:, None]
+    qd = [q[0] + q[1] * t + q[2] * (t * t / 2.0) + q[3] * (t * t * t / 6.0),
+          q[1] + q[2] * t + q[3] * (t * t / 2.0), q[2] + q[3] * t, jnp.broadcast_to(q[3], t.shape[:1] + (3,)),
+          jnp.zeros(t.shape[:1] + (3,))]
+    E = jnp.exp(-sigma * tau)[:, None]
+    return jnp.stack([E * sum(comb(k, j) * (-sigma) ** (k - j) * qd[j] for j in range(k + 1)) for k in range(5)], axis=1)
+
+
+def screen_grid(sigmas, t0=0.0, points=2048) -> np.ndarray:
+    """The screening times (s): ``points`` // 2 over the first 30 s, as many to 25/σ_min + 60 s
+    (the grid of :func:`thrusttrack.laws.certificate.screen`)."""
+    n = int(points) // 2
+    end = 25.0 / float(np.min(sigmas)) + 60.0
+    return float(t0) + np.concatenate([np.linspace(0.0, 30.0, n, endpoint=False), np.linspace(30.0, max(end, 31.0), n)])
+
+
+def screen_batch(controller, limits: Limits, desired, sigmas, qs, spins, ts, *, t0=0.0) -> np.ndarray:
+    """(B, C) bool: for B cases of C applied references each (σ (B, C), q (B, C, 4, 3), the
+    spin |e·ω(t0)| (B,)), whether the proved command bound at V2 = 0
+    (:func:`thrusttrack.laws.certificate.command_bound`) is within ``limits`` at every time
+    of ``ts`` (:func:`screen_grid`); on those times a certified level > 0 exists exactly
+    where it is. One compiled program per batch shape."""
+    from .certificate import bound_constants, error_maps
+
+    params = controller.params
+    ts = np.asarray(ts, dtype=float)
+    dd = np.asarray(desired.sample(ts))
+    f = np.asarray(total_force(params.forces, jnp.zeros(3), jnp.zeros(3), params.mass))
+    k = bound_constants(params, error_maps(params))
+    return np.asarray(_screen_batch(jnp.asarray(dd), jnp.asarray(sigmas, dtype=float), jnp.asarray(qs, dtype=float),
+                                    jnp.asarray(ts - float(t0)), jnp.asarray(f), k,
+                                    jnp.asarray(spins, dtype=float), limits))
+
+
+@jax.jit
+def _screen_batch(dd, sig, qs, tau, f, k, spins, limits):
+    from .certificate import command_bound, within
+
+    def one(s_, q_, spin):
+        d = dd + correction_derivatives(s_, q_, tau)
+        G = jnp.linalg.norm(k.m * d[:, 2] - f, axis=-1)
+        b = command_bound(k, G, jnp.linalg.norm(d[:, 3], axis=-1), jnp.linalg.norm(d[:, 4], axis=-1), spin, 0.0, xp=jnp)
+        return jnp.all(within(b, limits, xp=jnp))
+
+    per_case = lambda c: jax.vmap(one, in_axes=(0, 0, None))(c[0], c[1], c[2])  # noqa: E731
+    return jax.lax.map(per_case, (sig, qs, spins))
 
 
 def _desired(controller):
