@@ -306,3 +306,39 @@ def test_observer_batch_case_has_the_estimates_and_an_explicit_ext0_starts_the_o
         assert one.d_hat is not None and one.dw_hat is not None
         assert np.max(np.abs(one.d_hat[-1])) > 0.01       # the estimate moved off zero
         _assert_same(res, i, single)                       # d_hat, dw_hat included
+
+
+def test_box_counts_are_over_every_step_not_the_records():
+    """simulate_batch(box=limits): the steps where the unclipped torque command leaves the
+    box, or u is at a thrust bound, counted in the loop, equal the count over a recording
+    of every step; with a record every 10 steps the counts are the same (every step), while
+    the records alone would see about a tenth of them."""
+    from thrusttrack import summary as sm
+    from thrusttrack.sweep import SweepSpec, sample_case
+
+    setup = tt.scenarios.load("nanosat-bounded", ["simulation.t_final=3"]).build()
+    lim = setup.plant.limits
+    spec = SweepSpec(n=2, seed=3, position_error=3.0, body_rate=0.05)
+    states = [sample_case(setup, spec, i)[0] for i in range(2)]
+    kw = dict(plants=setup.plant, t_final=3.0, dt=0.01, box=lim)
+    every = simulate_batch(setup.controller, states, record_every=1, **kw)
+    sparse = simulate_batch(setup.controller, states, record_every=10, **kw)
+    r = every.records
+    tau = np.abs(r["torque_cmd"][:, :-1])                # the command at the start of each step
+    u = r["u"][:, :-1]
+    t_out = np.any(tau > np.asarray(lim.torque_max), axis=-1)
+    u_out = (u <= float(lim.thrust_min)) | (u >= float(lim.thrust_max))
+    for res in (every, sparse):
+        b = res.box_arrays
+        assert set(b) == set(sm.BOX_FIELDS)
+        np.testing.assert_array_equal(b["steps"], [300, 300])
+        np.testing.assert_array_equal(b["torque_outside_steps"], t_out.sum(axis=1))
+        np.testing.assert_array_equal(b["thrust_outside_steps"], u_out.sum(axis=1))
+        np.testing.assert_array_equal(b["outside_steps"], (t_out | u_out).sum(axis=1))
+        np.testing.assert_allclose(b["peak_torque_cmd_Nm"], tau.max(axis=1), rtol=1e-12)
+        np.testing.assert_allclose(b["V_max"], r["V"][:, :-1].max(axis=1), rtol=1e-12)
+    assert np.all(t_out.sum(axis=1) > 0)
+    seen = np.any(np.abs(sparse.records["torque_cmd"][:, :-1]) > np.asarray(lim.torque_max), axis=-1).sum(axis=1)
+    assert np.all(seen < t_out.sum(axis=1))
+    with pytest.raises(tt.ParameterError, match="box"):
+        simulate_batch(setup.controller, states, summary_only=True, record_every=10, **kw)

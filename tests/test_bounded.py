@@ -174,3 +174,51 @@ def test_basilisk_10hz_stays_within_the_bounds():
     t = np.asarray(res.t)
     err = np.linalg.norm(np.asarray(res.p) - np.asarray(res.p_d), axis=1)
     assert err[0] > 2.9 and np.all(err[t >= 45.0] < 0.01)
+
+
+def test_guaranteed_sweep_never_leaves_the_bounds_at_any_step(tmp_path):
+    """`thrusttrack sweep`'s guaranteed mode (docs/bounded.md §6) on 6 random cases (attitude
+    uniform on SO(3), 3 m, body rates in the 0.05 rad/s ball), 30 s: every case gets its own
+    certified plan; the unclipped torque command and the thrust state stay within the limits
+    at EVERY step (counted in the loop, not on the records); V2 ≤ Γ* along each run (the
+    certified set is invariant, V2(0) = 0). The clipped law on the same cases does leave them
+    (the count is not vacuous), and a case's replay scenario repeats its state and plan exactly."""
+    from thrusttrack import sweep
+
+    spec = sweep.SweepSpec(n=6, seed=7, chunk=6, position_error=3.0, body_rate=0.05)
+    short = ["simulation.t_final=30", "simulation.dt=0.02"]
+    g = sweep.run_sweep(tt.scenarios.load("nanosat-guaranteed", short), spec, str(tmp_path / "g")).rows
+    assert g["planned"].all() and np.all(g["level"] > 0)
+    assert np.all(g["torque_violation_steps"] == 0) and np.all(g["thrust_violation_steps"] == 0)
+    assert np.all(g["clip_time"] == 0.0)
+    assert np.all(g["peak_torque_cmd"] <= 0.01) and np.all(g["u_lo"] > 0.01) and np.all(g["u_hi"] < 1.0)
+    assert np.all(g["V_initial"] <= g["level"]) and np.all(g["V_max"] <= g["level"])
+    assert np.all(g["rate0"] > 0) and np.all(g["rate0"] <= 0.05)
+    c = sweep.run_sweep(tt.scenarios.load("nanosat-bounded", short), spec, str(tmp_path / "c")).rows
+    np.testing.assert_array_equal(c["pos0_error"], g["pos0_error"])     # the same cases
+    np.testing.assert_array_equal(c["rate0"], g["rate0"])
+    assert np.all(c["torque_violation_steps"] > 0) and np.all(c["clip_time"] > 0)
+    scn = tt.scenarios.load("nanosat-guaranteed", short)
+    case = sweep.case_scenario(scn, spec, 4).build()
+    s4, _ = sweep.sample_case(scn.build(), spec, 4)
+    for x, y in zip(case.state0, s4):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert float(case.controller.trajectory.sigma) == g["sigma"][4] and float(case.sim["ext0"].u) == g["u0"][4]
+
+
+def test_batched_plans_equal_single_plans(bounded):
+    """Governor.plan_batch (the sweep's planner: one screening program for the whole chunk)
+    picks, for each state, the plan Governor.plan picks alone, with the same certificate."""
+    setup, plan = bounded
+    from thrusttrack.sweep import SweepSpec, sample_case
+
+    spec = SweepSpec(n=3, seed=1, position_error=3.0, body_rate=0.05)
+    states = [setup.state0] + [sample_case(setup, spec, i)[0] for i in range(3)]
+    gov = Governor(LIMITS)
+    many = gov.plan_batch(setup.controller, states)
+    assert many[0].sigma == plan.sigma == 0.28 and float(many[0].ext0.u) == pytest.approx(0.307, abs=5e-4)
+    for s, pb in zip(states[1:], many[1:]):
+        one = gov.plan(setup.controller, s)
+        assert pb.sigma == one.sigma and float(pb.ext0.u) == float(one.ext0.u)
+        np.testing.assert_array_equal(np.asarray(pb.reference.q), np.asarray(one.reference.q))
+        assert pb.certificate.level == one.certificate.level > 0

@@ -107,12 +107,46 @@ def test_a_different_sweep_in_the_same_store_is_refused(tmp_path):
 @pytest.mark.parametrize("args,key", [
     (["--n", "0"], "--n"), (["--chunk", "-1"], "--chunk"), (["--max-attitude-deg", "200"], "--max-attitude-deg"),
     (["--tol", "0"], "--tol"), (["--replay", "99", "--n", "10"], "--replay"),
+    (["--body-rate", "-0.01"], "--body-rate"), (["--body-rate", "nan"], "--body-rate"), (["--body-rate", "inf"], "--body-rate"),
 ])
 def test_cli_sweep_bad_arguments(tmp_path, args, key):
     err = io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
         code = main(["sweep", "quadrotor-hover", "--out", str(tmp_path / "o"), "--quiet", "--set", SHORT[0], *args])
     assert code == 2 and key in err.getvalue() and "Traceback" not in err.getvalue()
+    assert not (tmp_path / "o").exists()   # nothing half-written
+
+
+def test_body_rate_draw_is_uniform_in_its_ball_and_drawn_last():
+    """--body-rate r: ω − ω_scenario uniform in the ball of radius r. For a uniform ball,
+    (|ω|/r)³ is U(0, 1) and the direction is uniform on the sphere. With N = 1000 cases of an
+    explicit seed: the Kolmogorov–Smirnov distance of (|ω|/r)³ to U(0, 1) is below 1.63/√N
+    (its 1 % critical value), and each component of the mean direction is within 4/√(3N)
+    of 0 (the component of a uniform direction has variance 1/3; 4 standard deviations).
+    The draw comes after the others: attitudes, positions and velocities are those of the
+    same sweep without body rates."""
+    scn = _scn()
+    setup = scn.setup
+    n, r = 1000, 0.05
+    spec = sweep.SweepSpec(n=n, seed=2026, position_error=3.0, velocity_error=0.1, body_rate=r)
+    plain = dataclasses.replace(spec, body_rate=0.0)
+    w0 = np.asarray(setup.state0.w)
+    d = np.empty((n, 3))
+    for i in range(n):
+        a, _ = sweep.sample_case(setup, spec, i)
+        d[i] = np.asarray(a.w) - w0
+        if i < 50:
+            b, _ = sweep.sample_case(setup, plain, i)
+            for x, y in ((a.R, b.R), (a.p, b.p), (a.v, b.v)):
+                np.testing.assert_array_equal(x, y)
+            np.testing.assert_array_equal(b.w, w0)
+    rad = np.linalg.norm(d, axis=1)
+    assert rad.max() <= r * (1 + 1e-15) and rad.min() > 0
+    x = np.sort((rad / r) ** 3)
+    ks = max(np.max(np.arange(1, n + 1) / n - x), np.max(x - np.arange(n) / n))
+    assert ks < 1.63 / np.sqrt(n), ks
+    mean_dir = np.mean(d / rad[:, None], axis=0)
+    assert np.all(np.abs(mean_dir) < 4.0 / np.sqrt(3 * n)), mean_dir
 
 
 def _cmd(out):
