@@ -42,10 +42,10 @@ from ..trajectories.base import Trajectory, taylor_derivatives
 from .extension import Ext
 
 COARSE_POINTS = 256   # the plan's first screening stage: about this many of the grid's times
-FINE_BATCH = 4        # the plan's second stage: survivors per case screened on the whole grid at once
+FINE_BATCH = 4        # the plan's second stage: survivors per open case in its first round (×4 per round)
 
 __all__ = ["GovernedReference", "Governor", "Plan", "initial_correction", "correction_cubic", "correction_cubics",
-           "correction_derivatives", "screen_batch", "screen_grid"]
+           "correction_derivatives", "screen_batch", "screen_flat", "screen_grid"]
 
 
 def correction_cubic(sigma, xi0):
@@ -275,20 +275,22 @@ class Governor:
         order = [sorted(np.nonzero(coarse[i])[0], key=lambda k: -S[i, k]) for i in range(B)]   # stable: u0 order
         plans, pos = [None] * B, [0] * B
         todo = [i for i in range(B) if order[i]]
+        want = FINE_BATCH
         while todo:
-            # stage 2, each open case's next FINE_BATCH survivors (fastest first) on the whole grid
-            pick = np.zeros((B, FINE_BATCH), dtype=int)
-            for i in todo:
-                nxt = order[i][pos[i]:pos[i] + FINE_BATCH]
-                pick[i, :len(nxt)] = nxt
-                pick[i, len(nxt):] = nxt[-1]
-            rows = np.arange(B)[:, None]
-            ok = screen_batch(controller, self.limits, desired, S[rows, pick], Q[rows, pick], spins, fine, t0=t0)
+            # stage 2: each open case's next `want` survivors (fastest first) on the whole grid, as
+            # one flat list of (case, candidate) pairs (`want` grows ×4 per round: a case whose
+            # fastest survivors all fail the grid costs few rounds, and closed cases cost nothing)
+            pairs = [(i, k) for i in todo for k in order[i][pos[i]:pos[i] + want]]
+            ii = np.array([x[0] for x in pairs])
+            kk = np.array([x[1] for x in pairs])
+            ok = screen_flat(controller, self.limits, desired, S[ii, kk], Q[ii, kk], spins[ii], fine, t0=t0)
+            passed = {}
+            for (i, k), good in zip(pairs, ok):
+                passed.setdefault(i, []).append((k, bool(good)))
             still = []
             for i in todo:
-                nxt = order[i][pos[i]:pos[i] + FINE_BATCH]
-                for j, k in enumerate(nxt):
-                    if not ok[i, j]:
+                for k, good in passed[i]:
+                    if not good:
                         continue
                     s, u0 = cands[i][k]
                     ref = GovernedReference(desired, s, Q[i, k], t0)
@@ -298,10 +300,11 @@ class Governor:
                         plans[i] = Plan(controller.with_params(trajectory=ref), ref,
                                         Ext(jnp.asarray(u0), jnp.asarray(0.0)), cert)
                         break
-                pos[i] += len(nxt)
+                pos[i] += len(passed[i])
                 if plans[i] is None and pos[i] < len(order[i]):
                     still.append(i)
             todo = still
+            want *= 4
         return plans
 
 
@@ -336,21 +339,39 @@ def screen_batch(controller, limits: Limits, desired, sigmas, qs, spins, ts, *, 
     spin |e·ω(t0)| (B,)), whether the proved command bound at V2 = 0
     (:func:`thrusttrack.laws.certificate.command_bound`) is within ``limits`` at every time
     of ``ts`` (:func:`screen_grid`); on those times a certified level > 0 exists exactly
-    where it is. One compiled program per batch shape."""
+    where it is."""
+    sig = np.asarray(sigmas, dtype=float)
+    B, C = sig.shape
+    spin = np.repeat(np.asarray(spins, dtype=float), C)
+    return screen_flat(controller, limits, desired, sig.ravel(), np.asarray(qs).reshape(B * C, 4, 3), spin, ts,
+                       t0=t0).reshape(B, C)
+
+
+SCREEN_BLOCK = 32   # candidates per vectorised block of the screening program
+
+
+def screen_flat(controller, limits: Limits, desired, sigmas, qs, spins, ts, *, t0=0.0) -> np.ndarray:
+    """(M,) bool: :func:`screen_batch` for M candidates each with its own spin. The list is
+    padded to a power of two (≥ SCREEN_BLOCK) so that few programs are compiled."""
     from .certificate import bound_constants, error_maps
 
     params = controller.params
     ts = np.asarray(ts, dtype=float)
+    sig = np.asarray(sigmas, dtype=float)
+    M = sig.size
+    size = max(SCREEN_BLOCK, 1 << (M - 1).bit_length())
+    pad = lambda a: np.concatenate([a, np.repeat(a[-1:], size - M, axis=0)])  # noqa: E731
     dd = np.asarray(desired.sample(ts))
     f = np.asarray(total_force(params.forces, jnp.zeros(3), jnp.zeros(3), params.mass))
     k = bound_constants(params, error_maps(params))
-    return np.asarray(_screen_batch(jnp.asarray(dd), jnp.asarray(sigmas, dtype=float), jnp.asarray(qs, dtype=float),
-                                    jnp.asarray(ts - float(t0)), jnp.asarray(f), k,
-                                    jnp.asarray(spins, dtype=float), limits))
+    blocks = lambda a: jnp.asarray(pad(np.asarray(a, dtype=float))).reshape((size // SCREEN_BLOCK, SCREEN_BLOCK) + a.shape[1:])  # noqa: E731
+    ok = _screen_blocks(jnp.asarray(dd), blocks(sig), blocks(np.asarray(qs, dtype=float)), jnp.asarray(ts - float(t0)),
+                        jnp.asarray(f), k, blocks(np.asarray(spins, dtype=float)), limits)
+    return np.asarray(ok).ravel()[:M]
 
 
 @jax.jit
-def _screen_batch(dd, sig, qs, tau, f, k, spins, limits):
+def _screen_blocks(dd, sig, qs, tau, f, k, spins, limits):
     from .certificate import command_bound, within
 
     def one(s_, q_, spin):
@@ -359,8 +380,7 @@ def _screen_batch(dd, sig, qs, tau, f, k, spins, limits):
         b = command_bound(k, G, jnp.linalg.norm(d[:, 3], axis=-1), jnp.linalg.norm(d[:, 4], axis=-1), spin, 0.0, xp=jnp)
         return jnp.all(within(b, limits, xp=jnp))
 
-    per_case = lambda c: jax.vmap(one, in_axes=(0, 0, None))(c[0], c[1], c[2])  # noqa: E731
-    return jax.lax.map(per_case, (sig, qs, spins))
+    return jax.lax.map(lambda c: jax.vmap(one)(*c), (sig, qs, spins))
 
 
 def _desired(controller):
