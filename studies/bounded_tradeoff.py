@@ -1,10 +1,11 @@
 """The guaranteed mode against clipping on nanosat-bounded (docs/bounded.md §5).
 
     python studies/bounded_tradeoff.py compare        # the designs and tunings, one run each
-    python studies/bounded_tradeoff.py montecarlo [N] # N random initial states (default 1000)
+    python studies/bounded_tradeoff.py plan N; … fly N # an earlier Monte Carlo through simulate_batch
     python studies/bounded_tradeoff.py figure         # docs/img/bounded_torque.png
 
-Every number of docs/bounded.md §5–6 comes from here.
+Every number of docs/bounded.md §5 comes from here; §6 (the Monte Carlo) is two
+`thrusttrack sweep` commands, written there.
 """
 
 from __future__ import annotations
