@@ -18,8 +18,9 @@ matplotlib.use("Agg")  # files, no screen
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["figures", "path3d", "histories", "save", "log_floor", "ERROR_FLOOR", "OUTSIDE_LEGEND"]
+__all__ = ["figures", "path3d", "histories", "save", "log_floor", "ERROR_FLOOR", "OUTSIDE_LEGEND", "DPI"]
 
+DPI = 110             # dots per inch of the figures, as drawn and as saved
 ERROR_FLOOR = 1e-12   # m: errors below this are drawn at it on log axes (and the axis says so)
 OUTSIDE_LEGEND = dict(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=8)
 _NOTED = weakref.WeakSet()   # axes that already say that values were raised to the floor
@@ -35,15 +36,19 @@ def log_floor(ax, values, floor=ERROR_FLOOR, unit="m"):
     return np.maximum(values, floor)
 
 
-def save(figs: dict, out_dir, prefix: str = "", dpi: int = 110) -> None:
-    """Write each figure as ``{out_dir}/{prefix}{name}.png``, creating ``out_dir`` if needed."""
+def save(figs: dict, out_dir, prefix: str = "", dpi: int = DPI) -> None:
+    """Write each figure as ``{out_dir}/{prefix}{name}.png``, creating ``out_dir`` if needed.
+
+    The whole figure as laid out (each figure here lays itself out, legends included, with
+    ``tight_layout``): no second layout pass to crop it. Drawn at the figure's own dpi
+    (:data:`DPI`), the text measured for the layout is measured once."""
     os.makedirs(out_dir, exist_ok=True)
     for name, fig in figs.items():
-        fig.savefig(os.path.join(out_dir, f"{prefix}{name}.png"), dpi=dpi, bbox_inches="tight")
+        fig.savefig(os.path.join(out_dir, f"{prefix}{name}.png"), dpi=dpi)
 
 
 def path3d(res, title=None):
-    fig = plt.figure(figsize=(6.4, 5.6))
+    fig = plt.figure(figsize=(6.4, 5.6), dpi=DPI)
     ax = fig.add_subplot(projection="3d")
     ax.plot(*res.p.T, color="C0", lw=2.2, label="vehicle $p$", zorder=2)
     ax.plot(*res.p_d.T, "--", color="k", lw=1.0, label="reference $p_d$", zorder=3)
@@ -72,7 +77,7 @@ def path3d(res, title=None):
 
 def histories(res, title=None, settle_tol=0.01):
     t = res.t
-    fig, axs = plt.subplots(5, 1, figsize=(8.4, 11.0), sharex=True)
+    fig, axs = plt.subplots(5, 1, figsize=(8.4, 11.0), sharex=True, dpi=DPI)
     ax = axs[0]
     ax.semilogy(t, log_floor(ax, res.position_error), color="C0", label="$\\|p - p_d\\|$")
     ax.axhline(settle_tol, color="0.4", ls=":", lw=0.9, label=f"settle band {settle_tol * 100:g} cm")
