@@ -223,26 +223,52 @@ def _initial_state(result) -> dict:
             "u": float(result.u[0]), "u_dot": float(result.u_dot[0])}
 
 
-def _write_outputs(dest: str, scenario_toml: str, result, summary: dict, title: str) -> None:
-    """Everything into a temporary folder next to ``dest``, then renamed into place."""
-    import matplotlib.pyplot as plt
+def _write_outputs(dest: str, scenario_toml: str, result, summary: dict, title: str, figures=None) -> None:
+    """Everything into a temporary folder next to ``dest``, then renamed into place.
 
+    ``figures``: a :class:`thrusttrack.figure_process.FigureProcess` started before the
+    run; it draws the PNGs while this process writes the data files. Without it they are
+    drawn here, after the data."""
     from .outputs import atomic_folder
     from .result import jsonable
 
     def fill(tmp):
-        figs = result.plot(tmp, title=title)
-        for fig in figs.values():
-            plt.close(fig)
-        result.to_npz(os.path.join(tmp, "timeseries.npz"))
-        result.to_csv(os.path.join(tmp, "timeseries.csv"))
-        with open(os.path.join(tmp, "summary.json"), "w", encoding="utf-8") as fh:
-            json.dump(jsonable(summary), fh, indent=2, ensure_ascii=False)
-            fh.write("\n")
-        with open(os.path.join(tmp, "scenario.toml"), "w", encoding="utf-8") as fh:
-            fh.write(scenario_toml)
+        try:
+            if figures is not None:
+                figures.draw(result, tmp, title)
+            result.to_npz(os.path.join(tmp, "timeseries.npz"))
+            result.to_csv(os.path.join(tmp, "timeseries.csv"))
+            with open(os.path.join(tmp, "summary.json"), "w", encoding="utf-8") as fh:
+                json.dump(jsonable(summary), fh, indent=2, ensure_ascii=False)
+                fh.write("\n")
+            with open(os.path.join(tmp, "scenario.toml"), "w", encoding="utf-8") as fh:
+                fh.write(scenario_toml)
+            if figures is not None:
+                figures.wait()
+            else:
+                import matplotlib.pyplot as plt
+
+                for fig in result.plot(tmp, title=title).values():
+                    plt.close(fig)
+        except BaseException:
+            if figures is not None:  # it may be writing into tmp: ended before tmp is removed
+                figures.close()
+            raise
 
     atomic_folder(dest, fill)
+
+
+def _figure_process():
+    """The process that draws the figures while the run simulates (figure_process.py);
+    None, with a warning, if it cannot be started (the figures are then drawn after the run)."""
+    from .figure_process import FigureProcess
+
+    try:
+        return FigureProcess()
+    except OSError as exc:
+        warnings.warn(f"cannot start a process for the figures ({exc}); drawing them after the run",
+                      RuntimeWarning, stacklevel=2)
+        return None
 
 
 def _prepare(dest: str, allowed=OUTPUT_FILES) -> None:
@@ -288,8 +314,6 @@ def _ran(scn) -> dict:
 # ----------------------------------------------------------------------------
 
 def _run(args, out, err) -> int:
-    from . import __version__
-    from .interrupt import run_interruptible
     from .progress import Progress, wanted
     from .scenarios import load
 
@@ -307,6 +331,20 @@ def _run(args, out, err) -> int:
     _prepare(dest)
     ran = _ran(scn)
     bar = Progress(err, wanted(args.progress, err, args.quiet, ran["steps"] >= PROGRESS_MIN_STEPS), f"{scn.name}")
+    figures = _figure_process()  # it imports matplotlib on another core while this one simulates
+    try:
+        return _run_and_write(args, out, err, scn, basilisk, dest, ran, bar, figures, tic)
+    finally:
+        if figures is not None:
+            figures.close()
+
+
+def _run_and_write(args, out, err, scn, basilisk, dest, ran, bar, figures, tic) -> int:
+    from . import __version__
+    from .interrupt import run_interruptible
+
+    if basilisk:
+        from .integrations.basilisk import run_scenario as run_in_basilisk
 
     def work():
         _configure_cache(not args.no_cache, err)
@@ -326,7 +364,7 @@ def _run(args, out, err) -> int:
                "thrusttrack_version": __version__, **result.summary(),
                "steps": ran["steps"], "initial_state": _initial_state(result)}
     title = (f"{scn.name} (Basilisk)" if basilisk else scn.name) + ("" if result.ok else f": {result.status.name}")
-    _write_outputs(dest, scn.to_toml(), result, summary, title)
+    _write_outputs(dest, scn.to_toml(), result, summary, title, figures)
     wall = time.perf_counter() - tic
     if not args.quiet:
         print(_table(scn, summary, dest, wall, ran), file=out)

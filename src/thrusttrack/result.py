@@ -177,22 +177,25 @@ class SimResult:
         np.savez_compressed(path, **self.arrays(), status=np.asarray(self.status.name))
 
     def to_csv(self, path) -> None:
-        cols: list[tuple[str, np.ndarray]] = []
+        """One column per scalar series (``p_x``, ``R_01``, …), one row per record, each
+        number as Python's shortest repr (it reads back to the same float64)."""
+        names: list[str] = []
+        cols: list[np.ndarray] = []
         for k, a in self.arrays().items():
+            a = np.asarray(a, dtype=float)
             if a.ndim == 1:
-                cols.append((k, a))
+                names.append(k)
+                cols.append(a[:, None])
             elif a.ndim == 2:
-                for i in range(a.shape[1]):
-                    cols.append((f"{k}_{'xyz'[i]}", a[:, i]))
+                names += [f"{k}_{'xyz'[i]}" for i in range(a.shape[1])]
+                cols.append(a)
             else:
-                for i in range(3):
-                    for j in range(3):
-                        cols.append((f"{k}_{i}{j}", a[:, i, j]))
+                names += [f"{k}_{i}{j}" for i in range(3) for j in range(3)]
+                cols.append(a.reshape(a.shape[0], 9))
+        rows = np.concatenate(cols, axis=1).tolist()   # Python floats: repr as repr(float(x))
         with open(path, "w", newline="") as fh:
-            wr = csv.writer(fh)
-            wr.writerow([c for c, _ in cols])
-            for row in zip(*[a for _, a in cols]):
-                wr.writerow([repr(float(x)) for x in row])
+            csv.writer(fh).writerow(names)
+            fh.write("".join(",".join(map(repr, row)) + "\r\n" for row in rows))  # the csv module's line end
 
     def to_json(self, path, **summary_kw) -> None:
         with open(path, "w") as fh:

@@ -1,0 +1,177 @@
+"""A run's figures drawn in a Python process of their own, while this one simulates.
+
+Drawing the two figures of :meth:`thrusttrack.SimResult.plot` (importing matplotlib,
+laying out text and ticks) takes about as long as a warm simulation, and both hold
+Python's interpreter lock, so a thread would not overlap them. The command line starts a
+:class:`FigureProcess` before it simulates: that process imports matplotlib and lays
+out a small figure of the same kinds (fonts, the math-text parser, log-axis ticks) on
+another core meanwhile. :meth:`FigureProcess.draw` hands it the result and a folder
+(it then draws while this process writes the data files), :meth:`FigureProcess.wait`
+returns when both PNGs are written, or raises the error that stopped it (an OSError
+as such, so a full disk is still an output error). The figures are exactly those of
+``result.plot(folder, title=...)``: the same function draws them.
+
+The process is told everything on its standard input (one pickled request per draw)
+and answers on its standard output; it writes nothing but the PNGs into the folder it
+is given, ends when its input closes (this process ended), when :meth:`close` kills it,
+and at once on Ctrl-C. No JAX here, nor in the process.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import tempfile
+import warnings
+
+__all__ = ["FigureProcess", "FigureProcessError", "serve"]
+
+# the process: the parent's module search path, then serve() (argv[1]: the path as JSON)
+_CODE = ("import sys, json; sys.path[:] = json.loads(sys.argv[1]); "
+         "from thrusttrack.figure_process import serve; serve()")
+_WARNINGS_KEPT = (UserWarning, RuntimeWarning, DeprecationWarning, FutureWarning)
+
+
+class FigureProcessError(RuntimeError):
+    """The figure process ended without answering (it crashed or was killed)."""
+
+
+class FigureProcess:
+    """A process that draws :meth:`SimResult.plot`'s figures on request (one run's).
+
+    Started at construction; ``draw`` then ``wait`` (once or more), ``close`` at the end
+    (also as a context manager). Raises OSError if the process cannot be started.
+    """
+
+    def __init__(self):
+        self._stderr = tempfile.TemporaryFile()
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-c", _CODE, json.dumps(sys.path)], stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE, stderr=self._stderr, env=dict(os.environ, MPLBACKEND="Agg"))
+        except BaseException:
+            self._stderr.close()
+            raise
+        self._pending = False
+
+    def draw(self, result, out_dir: str, title: str | None = None) -> None:
+        """Start drawing ``result``'s figures into ``out_dir`` (an existing folder); returns at once."""
+        if self._pending:
+            raise RuntimeError("FigureProcess.draw: wait() for the previous figures first")
+        try:
+            pickle.dump((result, os.fspath(out_dir), title), self._proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            self._proc.stdin.flush()
+        except BrokenPipeError:
+            self._died()
+        self._pending = True
+
+    def wait(self) -> None:
+        """Block until the figures asked for are written; re-raise what stopped them,
+        re-issue the warnings they gave."""
+        if not self._pending:
+            raise RuntimeError("FigureProcess.wait: nothing was asked for (draw first)")
+        self._pending = False
+        try:
+            kind, payload = pickle.load(self._proc.stdout)
+        except EOFError:
+            self._died()
+        if kind == "error":
+            raise payload
+        for message, category in payload:
+            warnings.warn(message, category, stacklevel=2)
+
+    def close(self) -> None:
+        """End the process at once (killed: it writes nothing but the figures asked for,
+        and those are complete when :meth:`wait` has returned)."""
+        proc = self._proc
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for f in (proc.stdin, proc.stdout, self._stderr):
+            try:
+                f.close()
+            except OSError:
+                pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def _died(self):
+        rc = self._proc.wait()
+        self._stderr.seek(0)
+        lines = self._stderr.read().decode("utf-8", "replace").strip().splitlines()
+        raise FigureProcessError(f"the process drawing the figures ended (exit code {rc})"
+                                 + (f": {lines[-1]}" if lines else "")) from None
+
+
+def _fake_result():
+    """A small stand-in with every series the figures read, for the warm-up."""
+    import types
+
+    import numpy as np
+
+    t = np.linspace(0.0, 10.0, 101)
+    ones = np.ones_like(t)
+    p = np.stack([np.cos(t), np.sin(t), 0.1 * t], axis=1)
+    v = np.stack([-np.sin(t), np.cos(t), 0.1 * ones], axis=1)
+    err = np.exp(-3.0 * t)
+    return types.SimpleNamespace(
+        t=t, p=p + err[:, None], p_d=p, v=v, v_d=v, R=np.broadcast_to(np.eye(3), (t.size, 3, 3)),
+        position_error=np.sqrt(3.0) * err, thrust=4.9 + err, torque=0.01 * np.stack([err] * 3, axis=1),
+        V=err ** 2, thrust_range=(0.0, 10.0), torque_max=np.array([0.1, 0.1, 0.1]),
+        meta={"thrust_axis": [0.0, 0.0, 1.0]})
+
+
+def _warm_up(plotting, plt) -> None:
+    """Lay out both figures once on a stand-in (fonts, math text, ticks), writing nothing."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for fig in plotting.figures(_fake_result(), title="warm-up").values():
+            fig.canvas.draw()
+            plt.close(fig)
+
+
+def _kept(category):
+    return next((c for c in _WARNINGS_KEPT if issubclass(category, c)), UserWarning)
+
+
+def serve(inp=None, out=None) -> None:
+    """The figure process: answer draw requests from ``inp`` on ``out`` until ``inp`` ends."""
+    signal.signal(signal.SIGINT, lambda *_: os._exit(130))  # Ctrl-C: the parent cleans up
+    inp = sys.stdin.buffer if inp is None else inp
+    out = sys.stdout.buffer if out is None else out
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from . import plotting
+
+    _warm_up(plotting, plt)
+    while True:
+        try:
+            result, out_dir, title = pickle.load(inp)
+        except EOFError:
+            return
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                for fig in result.plot(out_dir, title=title).values():
+                    plt.close(fig)
+                reply = ("ok", [(str(w.message), _kept(w.category)) for w in caught])
+            except Exception as exc:  # handed to the parent, which raises it
+                reply = ("error", exc)
+        try:
+            data = pickle.dumps(reply)
+        except Exception:
+            exc = reply[1]
+            data = pickle.dumps(("error", RuntimeError(f"drawing the figures: {type(exc).__name__}: {exc}")))
+        out.write(data)
+        out.flush()
