@@ -112,3 +112,23 @@ def test_outputs_with_the_process_and_without_it_are_the_same(tmp_path, monkeypa
             assert sorted(a) == sorted(b) and all(np.array_equal(a[k], b[k]) for k in a)
         else:
             assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+
+
+@pytest.mark.skipif(not hasattr(os, "getpgid"), reason="POSIX process groups")
+def test_it_leaves_ctrl_c_to_the_parent_and_ends_with_its_input(tmp_path):
+    import subprocess
+
+    figures = FigureProcess()
+    try:
+        proc = figures._proc
+        # a terminal's Ctrl-C goes to its foreground process group: not to the figure process
+        assert os.getpgid(proc.pid) != os.getpgid(0)
+        figures.draw(synthetic_result(), str(tmp_path / "a"), None)
+        figures.wait()
+        assert sorted(os.listdir(tmp_path / "a")) == ["histories.png", "path3d.png"]
+        proc.stdin.close()                # the parent ended (os._exit on Ctrl-C): its input closes
+        assert proc.wait(timeout=60) == 0
+    except subprocess.TimeoutExpired:
+        pytest.fail("the figure process did not end when its input closed")
+    finally:
+        figures.close()

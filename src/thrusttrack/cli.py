@@ -18,7 +18,9 @@ also while XLA compiles or runs; nothing written).
 
 This module only wires the public API: :mod:`thrusttrack.scenarios` loads and runs,
 :class:`thrusttrack.SimResult` exports and plots. ``--help``, ``scenarios`` and
-``show`` do not import JAX; ``run`` imports it when it builds and simulates.
+``show`` do not import JAX; ``run`` imports it when it builds and simulates, and draws
+its figures in a second process started before the run (:mod:`thrusttrack.figure_process`:
+matplotlib is imported there, on another core, while this process simulates).
 """
 
 from __future__ import annotations

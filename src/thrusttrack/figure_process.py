@@ -13,8 +13,9 @@ as such, so a full disk is still an output error). The figures are exactly those
 
 The process is told everything on its standard input (one pickled request per draw)
 and answers on its standard output; it writes nothing but the PNGs into the folder it
-is given, ends when its input closes (this process ended), when :meth:`close` kills it,
-and at once on Ctrl-C. No JAX here, nor in the process.
+is given, and ends when its input closes (this process ended) or when :meth:`close` kills
+it. Ctrl-C is this process's alone: the figure process runs in a session of its own (the
+terminal's Ctrl-C does not reach it) and ignores SIGINT. No JAX here, nor in the process.
 """
 
 from __future__ import annotations
@@ -52,7 +53,8 @@ class FigureProcess:
         try:
             self._proc = subprocess.Popen(
                 [sys.executable, "-c", _CODE, json.dumps(sys.path)], stdin=subprocess.PIPE,
-                stdout=subprocess.PIPE, stderr=self._stderr, env=dict(os.environ, MPLBACKEND="Agg"))
+                stdout=subprocess.PIPE, stderr=self._stderr, env=dict(os.environ, MPLBACKEND="Agg"),
+                start_new_session=True)  # out of the terminal's process group: Ctrl-C is this process's
         except BaseException:
             self._stderr.close()
             raise
@@ -144,7 +146,10 @@ def _kept(category):
 
 def serve(inp=None, out=None) -> None:
     """The figure process: answer draw requests from ``inp`` on ``out`` until ``inp`` ends."""
-    signal.signal(signal.SIGINT, lambda *_: os._exit(130))  # Ctrl-C: the parent cleans up
+    # Ctrl-C is the parent's (it kills this process before it removes its temporary folder,
+    # or it exits and this one reads the end of its input); started in a session of its own,
+    # this process does not get the terminal's, and it ignores one sent to it
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     inp = sys.stdin.buffer if inp is None else inp
     out = sys.stdout.buffer if out is None else out
     import matplotlib
