@@ -34,6 +34,7 @@ __all__ = ["FigureProcess", "FigureProcessError", "serve"]
 # the process: the parent's module search path, then serve() (argv[1]: the path as JSON)
 _CODE = ("import sys, json; sys.path[:] = json.loads(sys.argv[1]); "
          "from thrusttrack.figure_process import serve; serve()")
+NICE = 10  # the figure process's lower priority: the run's process comes first on a busy machine
 _WARNINGS_KEPT = (UserWarning, RuntimeWarning, DeprecationWarning, FutureWarning)
 
 
@@ -113,33 +114,6 @@ class FigureProcess:
                                  + (f": {lines[-1]}" if lines else "")) from None
 
 
-def _fake_result():
-    """A small stand-in with every series the figures read, for the warm-up."""
-    import types
-
-    import numpy as np
-
-    t = np.linspace(0.0, 10.0, 101)
-    ones = np.ones_like(t)
-    p = np.stack([np.cos(t), np.sin(t), 0.1 * t], axis=1)
-    v = np.stack([-np.sin(t), np.cos(t), 0.1 * ones], axis=1)
-    err = np.exp(-3.0 * t)
-    return types.SimpleNamespace(
-        t=t, p=p + err[:, None], p_d=p, v=v, v_d=v, R=np.broadcast_to(np.eye(3), (t.size, 3, 3)),
-        position_error=np.sqrt(3.0) * err, thrust=4.9 + err, torque=0.01 * np.stack([err] * 3, axis=1),
-        V=err ** 2, thrust_range=(0.0, 10.0), torque_max=np.array([0.1, 0.1, 0.1]),
-        meta={"thrust_axis": [0.0, 0.0, 1.0]})
-
-
-def _warm_up(plotting, plt) -> None:
-    """Lay out both figures once on a stand-in (fonts, math text, ticks), writing nothing."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        for fig in plotting.figures(_fake_result(), title="warm-up").values():
-            fig.canvas.draw()
-            plt.close(fig)
-
-
 def _kept(category):
     return next((c for c in _WARNINGS_KEPT if issubclass(category, c)), UserWarning)
 
@@ -150,16 +124,19 @@ def serve(inp=None, out=None) -> None:
     # or it exits and this one reads the end of its input); started in a session of its own,
     # this process does not get the terminal's, and it ignores one sent to it
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(os, "nice"):
+        os.nice(NICE)  # its imports yield to the run (they have until the run ends)
     inp = sys.stdin.buffer if inp is None else inp
     out = sys.stdout.buffer if out is None else out
+    # everything a draw needs, imported before the request comes (while the run simulates)
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import mpl_toolkits.mplot3d  # noqa: F401  (the 3-D axes: imported on first use otherwise)
 
-    from . import plotting
+    from . import plotting, result  # noqa: F401  (result: what the request unpickles to)
 
-    _warm_up(plotting, plt)
     while True:
         try:
             result, out_dir, title = pickle.load(inp)
