@@ -3,9 +3,8 @@
 Drawing the two figures of :meth:`thrusttrack.SimResult.plot` (importing matplotlib,
 laying out text and ticks) takes about as long as a warm simulation, and both hold
 Python's interpreter lock, so a thread would not overlap them. The command line starts a
-:class:`FigureProcess` before it simulates: that process imports matplotlib and lays
-out a small figure of the same kinds (fonts, the math-text parser, log-axis ticks) on
-another core meanwhile. :meth:`FigureProcess.draw` hands it the result and a folder
+:class:`FigureProcess` before it simulates: that process imports matplotlib (at a lower
+priority, nice 10) on another core meanwhile. :meth:`FigureProcess.draw` hands it the result and a folder
 (it then draws while this process writes the data files), :meth:`FigureProcess.wait`
 returns when both PNGs are written, or raises the error that stopped it (an OSError
 as such, so a full disk is still an output error). The figures are exactly those of
