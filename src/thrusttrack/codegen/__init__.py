@@ -2,11 +2,34 @@
 
 ``generate(controller)`` traces the controller's law once with ``jax.make_jaxpr`` and
 prints that trace as straight-line C (docs/codegen.md): one source of truth, the law.
+
+The public names are imported on first use (PEP 562): ``codegen.fastcall`` (the lean
+one-call path that ``ctrl.evaluate`` uses) and the generic text of C functions
+(``_text``) do not depend on the law, so the law's own modules may use them.
 """
 
-from .function import CompiledFunction, compiled_function
-from .build import CEvaluation, CompiledLaw, WARNING_FLAGS, cache_folder
-from .source import PRECISIONS, STATUS, CodegenError, CSource, generate, params_initializer
+import importlib as _importlib
 
-__all__ = ["generate", "compiled_function", "CompiledFunction", "params_initializer", "CSource", "CompiledLaw", "CEvaluation", "CodegenError",
-           "PRECISIONS", "STATUS", "WARNING_FLAGS", "cache_folder"]
+_PUBLIC = {
+    "generate": ".source", "params_initializer": ".source", "CSource": ".source", "CodegenError": ".source",
+    "PRECISIONS": ".source", "STATUS": ".source",
+    "compiled_function": ".function", "CompiledFunction": ".function",
+    "CEvaluation": ".build", "CompiledLaw": ".build", "WARNING_FLAGS": ".build", "cache_folder": ".build",
+    "FastCall": ".fastcall", "fast_function": ".fastcall",
+}
+
+__all__ = ["generate", "compiled_function", "CompiledFunction", "params_initializer", "CSource", "CompiledLaw", "CEvaluation",
+           "CodegenError", "PRECISIONS", "STATUS", "WARNING_FLAGS", "cache_folder", "FastCall", "fast_function"]
+
+
+def __getattr__(name):
+    mod = _PUBLIC.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'thrusttrack.codegen' has no attribute {name!r}")
+    value = getattr(_importlib.import_module(mod, __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

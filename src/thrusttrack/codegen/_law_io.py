@@ -7,9 +7,6 @@ once; the generator traces it with ``jax.make_jaxpr`` for the structure of ``par
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
-
 from ..body import State
 from ..laws import Ext, law
 from ..laws.observer import ObserverState
@@ -85,17 +82,3 @@ def law_io(params, name: str):
         return law_outputs(prm, cmd, diag)
 
     return ins, outs, fn
-
-
-def zeros_for(struct: Struct) -> dict:
-    return {f.name: jnp.zeros(f.shape) for f in struct.fields}
-
-
-def trace(fn, params, in_struct: Struct):
-    """The closed jaxpr of ``fn(params, inputs)`` with params' leaves as inputs."""
-    leaves, treedef = jax.tree.flatten(params)
-
-    def flat(leaves_, d):
-        return fn(jax.tree.unflatten(treedef, leaves_), d)
-
-    return jax.make_jaxpr(flat)([jnp.asarray(x) for x in leaves], zeros_for(in_struct))

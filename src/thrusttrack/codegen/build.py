@@ -164,7 +164,7 @@ class CompiledLaw:
                                  "generated code; generate again")
         vec = param_values(params)
         if self.step_fn is not None:
-            from .step import limit_vector
+            from ._limits import limit_vector
             if limits is None:
                 raise ParameterError("limits", "the code has a controller step: give the tt.Limits")
             vec = np.concatenate([vec, limit_vector(limits)])

@@ -24,38 +24,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..body import State
-from ..errors import ParameterError
 from ..laws import ThrustHold, ThrustRange, desired_force, law
 from ..laws.extension import advance_held, initial_ext
-from ..plant import Limits
 from ..trajectories.base import Reference
 from ._layout import Field, Struct
 from ._law_io import ext_fields, make_ext, ref_fields, state_fields
+from ._limits import check_limits, limit_fields, limit_values, limit_vector
 
 __all__ = ["controller_step", "controller_start", "limit_fields", "limit_values", "limit_vector"]
-
-
-def limit_fields() -> list:
-    return [Field("thrust_min", (), "thrust range, N (-HUGE_VAL: none)"),
-            Field("thrust_max", (), "N (HUGE_VAL: none)"),
-            Field("torque_max", (3,), "torque bound per body axis, N m (HUGE_VAL: none)")]
-
-
-def check_limits(limits) -> Limits:
-    if not isinstance(limits, Limits):
-        raise ParameterError("limits", "must be a tt.Limits (use tt.Limits() for no limits)", limits)
-    return limits
-
-
-def limit_values(limits) -> dict:
-    limits = check_limits(limits)
-    return {"thrust_min": np.asarray(limits.thrust_min, dtype=float), "thrust_max": np.asarray(limits.thrust_max, dtype=float),
-            "torque_max": np.asarray(limits.torque_max, dtype=float).reshape(3)}
-
-
-def limit_vector(limits) -> np.ndarray:
-    v = limit_values(limits)
-    return np.concatenate([np.ravel(v[f.name]) for f in limit_fields()])
 
 
 def controller_step(params, lim, h, state: State, ext, ref: Reference):

@@ -42,6 +42,7 @@ from ..forces import check_forces, total_force, total_torque
 from .backstepping import Command, Diagnostics
 from .levels import taylor
 from .controller import heading_axis_for
+from ..backend import Backend
 from .evaluation import Evaluation, evaluate
 from .extension import Ext, ExtRate, start_ext
 from .heading import heading_error
@@ -218,10 +219,11 @@ class _Baseline:
                     kW=jnp.asarray(per_axis("kW", kW, positive=True)), forces=self.forces, torques=self.torques,
                     thrust_bandwidth=jnp.asarray(wt))
 
-    def evaluate(self, t, state, ext, disturbance=None) -> Evaluation:
+    def evaluate(self, t, state, ext, disturbance=None, *, backend=Backend.AUTO) -> Evaluation:
         """The law at (t, state, (u, u̇)): inputs checked in NumPy, one compiled call
-        (laws/evaluation.py); ``disturbance`` is ignored by these laws (no residuals)."""
-        return evaluate(self, t, state, ext, disturbance)
+        (laws/evaluation.py); ``disturbance`` is ignored by these laws (no residuals).
+        ``backend``: tt.Backend (AUTO: the generated C when it can be built, else JAX)."""
+        return evaluate(self, t, state, ext, disturbance, backend=backend)
 
     def initial_ext(self, t, state) -> Ext:
         """(u, u̇) = (u*, 0): the static thrust (Re)ᵀF at (t, state)."""

@@ -14,6 +14,7 @@ from ..errors import ParameterError
 from ..forces import check_forces
 from . import observer as _obs
 from .backstepping import desired_force, law
+from ..backend import Backend
 from .evaluation import Evaluation, evaluate
 from .extension import Ext, coerce_ext, start_ext
 from .matrices import gain_matrix, lyapunov_P
@@ -187,10 +188,12 @@ class Backstepping:
         state = validate_state(state)
         return start_ext(desired_force, self.params, self.trajectory, jnp.asarray(finite_scalar("t", t)), state)
 
-    def evaluate(self, t, state, ext, disturbance=None) -> Evaluation:
+    def evaluate(self, t, state, ext, disturbance=None, *, backend=Backend.AUTO) -> Evaluation:
         """Evaluate the law at (t, state, (u, u̇) or Ext); ``disturbance`` = (δ, δ_ω) for the
-        residuals. Inputs checked in NumPy, one compiled call (laws/evaluation.py)."""
-        return evaluate(self, t, state, ext, disturbance)
+        residuals. Inputs checked in NumPy, one compiled call (laws/evaluation.py).
+        ``backend``: tt.Backend (AUTO: the generated C when it can be built, else JAX
+        with a BackendWarning; JAX: XLA; C: the C or an error)."""
+        return evaluate(self, t, state, ext, disturbance, backend=backend)
 
     def disturbance_estimate(self, state, ext):
         """(d̂ (3,) N world, d̂_ω (3,) N·m body) of the observer at (state, ext)."""

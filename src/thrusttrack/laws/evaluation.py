@@ -16,6 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._validate import finite_array, finite_scalar
+from ..backend import Backend, coerce_backend
+from ..codegen.fastcall import fast_function, select_c, status_message
 from ..body import State, check_state
 from ..errors import ParameterError
 from .extension import Ext, coerce_ext
@@ -47,23 +49,27 @@ _OUT = (("torque", 3), ("thrust_ddot", 1), ("V", 1), ("W", 1), ("z0", 6), ("z1",
         ("heading_error", 1), ("V_heading", 1), ("heading_singular", 1), ("g_d", 3))
 
 
-def _compiled(law, params, trajectory, n_obs: tuple[int, int]):
-    """The packed law x ↦ out for this controller (parameters and trajectory compiled in).
-
-    x = (t, p, v, R (row-major), ω, u, u̇, ξ (n_obs[0]), ζ (n_obs[1]), δ, δ_ω)."""
+def _packed(law, params, trajectory, x, n_obs):
+    """The packed law x ↦ out (``_OUT``) at x = (t, p, v, R (row-major), ω, u, u̇, ξ (n_obs[0]),
+    ζ (n_obs[1]), δ, δ_ω): what JAX jits and the C back end compiles."""
     n_xi, n_zeta = n_obs
+    t, p, v, R, w = x[0], x[1:4], x[4:7], x[7:16].reshape(3, 3), x[16:19]
+    obs = None
+    if n_xi:
+        obs = ObserverState(x[21:24], x[24:27] if n_zeta else None)
+    k = 21 + n_xi + n_zeta
+    cmd, diag = law(params, State(p, v, R, w), Ext(x[19], x[20], obs), trajectory.reference(t),
+                    (x[k:k + 3], x[k + 3:k + 6]))
+    parts = [cmd.torque, cmd.thrust_ddot, diag.V, diag.W, diag.z0, diag.z1, diag.z2, diag.residuals,
+             diag.heading_error, diag.V_heading, diag.heading_singular.astype(x.dtype), diag.g_d]
+    return jnp.concatenate([jnp.reshape(a, (-1,)) for a in parts])
+
+
+def _compiled(law, params, trajectory, n_obs: tuple[int, int]):
+    """The packed law for this controller under JAX (parameters and trajectory compiled in)."""
 
     def packed(x):
-        t, p, v, R, w = x[0], x[1:4], x[4:7], x[7:16].reshape(3, 3), x[16:19]
-        obs = None
-        if n_xi:
-            obs = ObserverState(x[21:24], x[24:27] if n_zeta else None)
-        k = 21 + n_xi + n_zeta
-        cmd, diag = law(params, State(p, v, R, w), Ext(x[19], x[20], obs), trajectory.reference(t),
-                        (x[k:k + 3], x[k + 3:k + 6]))
-        parts = [cmd.torque, cmd.thrust_ddot, diag.V, diag.W, diag.z0, diag.z1, diag.z2, diag.residuals,
-                 diag.heading_error, diag.V_heading, diag.heading_singular.astype(x.dtype), diag.g_d]
-        return jnp.concatenate([jnp.reshape(a, (-1,)) for a in parts])
+        return _packed(law, params, trajectory, x, n_obs)
 
     return jax.jit(packed)
 
@@ -72,12 +78,12 @@ _NUMBER = (float, int, np.floating, np.integer)
 _ROT_TOL = 1e-6  # as body.check_state
 
 
-def _quick_pack(t, state, ext):
-    """x for the common call, a State of numeric arrays and (u, u̇) without an observer or a
-    disturbance, in a few NumPy operations: one finiteness test over the whole vector, the
-    shapes, and R ∈ SO(3) (‖RᵀR − I‖ ≤ 1e-6, det > 0) as ``check_state`` tests it. None when
-    any of it does not hold or the inputs are of another kind: the field-by-field checks then
-    run, and they name the field."""
+def _quick_check(t, state, ext):
+    """(p, v, R, w, u, u̇) for the common call, a State of numeric arrays and (u, u̇) of numbers
+    without an observer or a disturbance, after a few checks: the kinds, the shapes, and R ∈
+    SO(3) (‖RᵀR − I‖ ≤ 1e-6, det > 0) as ``check_state`` tests it. None when any of it does
+    not hold or the inputs are of another kind: the field-by-field checks then run, and they
+    name the field. (Finiteness is the caller's: one test over the packed vector.)"""
     if not isinstance(state, State):
         return None
     if isinstance(ext, Ext):
@@ -91,12 +97,12 @@ def _quick_pack(t, state, ext):
     if not (isinstance(t, _NUMBER) and isinstance(u, _NUMBER) and isinstance(ud, _NUMBER)) or isinstance(t, bool):
         return None
     p, v, R, w = state
-    if not all(isinstance(a, np.ndarray) and a.dtype.kind in "fi" for a in (p, v, R, w)):
+    if not (isinstance(p, np.ndarray) and isinstance(v, np.ndarray) and isinstance(R, np.ndarray)
+            and isinstance(w, np.ndarray)):
+        return None
+    if not (p.dtype.kind in "fi" and v.dtype.kind in "fi" and R.dtype.kind in "fi" and w.dtype.kind in "fi"):
         return None
     if p.shape != (3,) or v.shape != (3,) or R.shape != (3, 3) or w.shape != (3,):
-        return None
-    x = np.concatenate((np.array((t,), dtype=float), p, v, R.reshape(9), w, np.array((u, ud, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))))
-    if not np.isfinite(x).all():
         return None
     (a, b, c), (d, e, f), (g, h, i) = R.tolist()
     # RᵀR − I entry by entry, and det R, in Python floats (cheaper than NumPy calls on 3×3)
@@ -105,6 +111,19 @@ def _quick_pack(t, state, ext):
     err2 = e00 * e00 + e11 * e11 + e22 * e22 + 2.0 * (e01 * e01 + e02 * e02 + e12 * e12)
     det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
     if not (err2 <= _ROT_TOL * _ROT_TOL and det > 0):
+        return None
+    return p, v, R, w, u, ud
+
+
+def _quick_pack(t, state, ext):
+    """x for the common call (:func:`_quick_check`) with one finiteness test over the whole
+    vector; None when a check fails."""
+    q = _quick_check(t, state, ext)
+    if q is None:
+        return None
+    p, v, R, w, u, ud = q
+    x = np.concatenate((np.array((t,), dtype=float), p, v, R.reshape(9), w, np.array((u, ud, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))))
+    if not np.isfinite(x).all():
         return None
     return x
 
@@ -118,13 +137,91 @@ def _unpack(out) -> Evaluation:
     return Evaluation(**fields)
 
 
-def evaluate(controller, t, state, ext, disturbance=None) -> Evaluation:
+_TRUE, _FALSE = np.asarray(True), np.asarray(False)
+_TRUE.flags.writeable = _FALSE.flags.writeable = False
+
+
+def _unpack_c(y) -> Evaluation:
+    """:func:`_unpack` of a fresh float64 output vector, as views (the same fields, dtypes and
+    shapes). The frozen dataclass is filled through its ``__dict__``, as its own ``__init__``
+    does through ``object.__setattr__``, at a third of the cost."""
+    ev = object.__new__(Evaluation)
+    ev.__dict__.update(torque=y[0:3], thrust_ddot=y[3, ...], V=y[4, ...], W=y[5, ...], z0=y[6:12], z1=y[12:15],
+                       z2=y[15:18], residuals=y[18:22], heading_error=y[22, ...], V_heading=y[23, ...],
+                       heading_singular=_TRUE if y[24] else _FALSE, g_d=y[25:28])
+    return ev
+
+
+class _CLaw:
+    """The packed law of one controller as generated C (codegen.fastcall): a bound call, the
+    views of its input buffer the common call fills. Calls hold its lock (one buffer)."""
+
+    def __init__(self, call):
+        self.call = call
+        x = call.x
+        self.x, self.p, self.v, self.R, self.w = x, x[1:4], x[4:7], x[7:16].reshape(3, 3), x[16:19]
+        self.lock = call.lock
+
+    def quick(self, t, p, v, R, w, u, ud):
+        """(status, y) at the common call's inputs (the disturbance slots stay 0)."""
+        with self.lock:
+            x = self.x
+            x[0] = t
+            self.p[...] = p
+            self.v[...] = v
+            self.R[...] = R
+            self.w[...] = w
+            x[19] = u
+            x[20] = ud
+            code = self.call()
+            return code, self.call.y.astype(np.float64)   # a copy: the buffer is the next call's
+
+    def full(self, x):
+        """(status, y) at a whole packed vector."""
+        with self.lock:
+            self.x[...] = x
+            code = self.call()
+            y = self.call.y.astype(np.float64)
+            self.x[19:] = 0.0     # the common call fills [0, 19) and u, u̇ only
+            return code, y
+
+
+def _c_law(law, params, trajectory, n_obs, precision):
+    n = 27 + n_obs[0] + n_obs[1]
+    fn = fast_function(lambda prm, tr, x: _packed(law, prm, tr, x, n_obs), (params, trajectory), (np.zeros(n),),
+                       name="tt_evaluate", precision=precision, key=("evaluate", law, n_obs))
+    return _CLaw(fn.bind(params, trajectory))
+
+
+_AUTO = Backend.AUTO
+_SLOTS = {Backend.AUTO: "_evaluate_fn", Backend.JAX: "_evaluate_fn_jax", Backend.C: "_evaluate_fn_c",
+          Backend.C_FLOAT32: "_evaluate_fn_c_float32"}
+
+
+def evaluate(controller, t, state, ext, disturbance=None, *, backend=Backend.AUTO) -> Evaluation:
     """The law of ``controller`` at (t, state, ext); ``disturbance`` = (δ (3,) N world,
-    δ_ω (3,) N·m body), for the residuals only (default zero)."""
-    if disturbance is None and getattr(controller.params, "observer", None) is None:
-        x = _quick_pack(t, state, ext)
-        if x is not None:
-            return _unpack(np.asarray(_cached(controller, (0, 0))(x)))
+    δ_ω (3,) N·m body), for the residuals only (default zero). ``backend``: a tt.Backend
+    (AUTO: the generated C when it can be built, else JAX with a BackendWarning)."""
+    if backend is not _AUTO:
+        backend = coerce_backend(backend)
+    params = controller.params
+    if disturbance is None and getattr(params, "observer", None) is None:
+        hit = controller.__dict__.get("_evaluate_fn" if backend is _AUTO else _SLOTS[backend])
+        if hit is not None and hit[1] is params and hit[2] is controller.trajectory and hit[0] == (0, 0):
+            fn = hit[3]     # (what _cached returns, without its call)
+        else:
+            fn = _cached(controller, (0, 0), backend)
+        if type(fn) is _CLaw:
+            q = _quick_check(t, state, ext)
+            if q is not None:
+                code, y = fn.quick(t, *q)
+                if code == 0:
+                    return _unpack_c(y)
+                # a non-finite input: the checks below name it; a non-finite output: JAX's numbers
+        else:
+            x = _quick_pack(t, state, ext)
+            if x is not None:
+                return _unpack(np.asarray(fn(x)))
     t = finite_scalar("t", t)
     s = check_state(state)
     e = coerce_ext(ext, controller.params, field="ext", host=True)
@@ -139,16 +236,31 @@ def evaluate(controller, t, state, ext, disturbance=None) -> Evaluation:
     obs = [] if e.obs is None else [e.obs.xi] + ([] if e.obs.zeta is None else [e.obs.zeta])
     x = np.concatenate([[t], s.p, s.v, s.R.ravel(), s.w, [e.u, e.u_dot], *obs, d, dw])
     n_obs = (0, 0) if e.obs is None else (3, 0 if e.obs.zeta is None else 3)
-    return _unpack(np.asarray(_cached(controller, n_obs)(x)))
+    fn = _cached(controller, n_obs, backend)
+    if type(fn) is _CLaw:
+        code, y = fn.full(x)
+        if code == 0:
+            return _unpack_c(y)
+        if code != 3:
+            raise ParameterError("state", status_message("law", code))
+        # The C zeroes a non-finite result (status 3): the same call under JAX gives the
+        # non-finite numbers Backend.JAX returns.
+        fn = _cached(controller, n_obs, Backend.JAX)
+    return _unpack(np.asarray(fn(x)))
 
 
-def _cached(controller, n_obs):
-    """The compiled packed law of this controller, built again if its params or trajectory
-    were replaced since."""
-    key = (id(controller.params), id(controller.trajectory), n_obs)
-    hit = controller.__dict__.get("_evaluate_fn")
-    if hit is None or hit[0] != key or hit[1] is not controller.params or hit[2] is not controller.trajectory:
-        fn = _compiled(type(controller).law, controller.params, controller.trajectory, n_obs)
-        hit = (key, controller.params, controller.trajectory, fn)
-        controller.__dict__["_evaluate_fn"] = hit
+def _cached(controller, n_obs, backend=Backend.JAX):
+    """The compiled packed law of this controller for ``backend`` (a _CLaw for the C, a jitted
+    function for JAX), built again if its params or trajectory were replaced since."""
+    slot = "_evaluate_fn" if backend is _AUTO else _SLOTS[backend]
+    params, trajectory = controller.params, controller.trajectory
+    hit = controller.__dict__.get(slot)
+    if hit is None or hit[0] != n_obs or hit[1] is not params or hit[2] is not trajectory:
+        law = type(controller).law
+        fn = select_c(backend, f"{type(controller).__name__}.evaluate",
+                      lambda: _c_law(law, params, trajectory, n_obs, backend.precision))
+        if fn is None:
+            fn = _compiled(law, params, trajectory, n_obs)
+        hit = (n_obs, params, trajectory, fn)
+        controller.__dict__[slot] = hit
     return hit[3]

@@ -13,16 +13,17 @@ import numpy as np
 from Basilisk.architecture import messaging, sysModel
 
 from ..._validate import finite_scalar
+from ...backend import Backend, coerce_backend
+from ...codegen.fastcall import fast_function, select_c
 from ...body import State
 from ...errors import ParameterError
 from ...laws.extension import Ext, ThrustHold, advance_held, coerce_ext, project, thrust_range
-from ...codegen import compiled_function
 from ...plant import Limits, apply_limits
 from .frames import NS, R_to_mrp, mrp_to_R, mrp_to_R_traced
 
 __all__ = ["TrackingModule", "sample", "sample_jit", "sample_packed", "sample_packed_jit", "BACKENDS"]
 
-BACKENDS = ("jax", "c", "c-float32")
+BACKENDS = tuple(b.value for b in Backend)   # the values tt.Backend accepts as strings
 
 
 def sample(law_fn, params, traj, limits, t, sigma, r, v, w, ext):
@@ -55,6 +56,12 @@ def sample_packed(law_fn, defs, leaves, x):
     params = jax.tree.unflatten(p_def, leaves[:n_p])
     traj = jax.tree.unflatten(tr_def, leaves[n_p:n_p + n_tr])
     limits = jax.tree.unflatten(lim_def, leaves[n_p + n_tr:])
+    return sample_vector(law_fn, params, traj, limits, x, obs_def)
+
+
+def sample_vector(law_fn, params, traj, limits, x, obs_def):
+    """:func:`sample` at the packed x, as one packed vector (the body of :func:`sample_packed`;
+    the form the C back end compiles, params, trajectory and limits in its parameter struct)."""
     t, sigma, r, v, w, u, ud = x[0], x[1:4], x[4:7], x[7:10], x[10:13], x[13], x[14]
     obs = None if obs_def is None else jax.tree.unflatten(obs_def, [x[15 + 3 * i:18 + 3 * i] for i in range(obs_def.num_leaves)])
     rec, obs_rate = sample(law_fn, params, traj, limits, t, sigma, r, v, w, Ext(u, ud, obs))
@@ -62,10 +69,6 @@ def sample_packed(law_fn, defs, leaves, x):
 
 
 sample_packed_jit = jax.jit(sample_packed, static_argnames=("law_fn", "defs"))
-
-
-def _finite_tree(tree) -> bool:
-    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(tree))
 
 
 class TrackingModule(sysModel.SysModel):
@@ -93,9 +96,11 @@ class TrackingModule(sysModel.SysModel):
     record : bool. Keep a record of every ``record_every``-th law evaluation
         (:meth:`records`).
     record_every : int ≥ 1.
-    backend : "jax" (default), or "c" / "c-float32": the module's sample (MRP → R, the
-        reference, the law, the torque limit) generated as C by thrusttrack.codegen and
-        called through ctypes.
+    backend : tt.Backend (or its string value). AUTO (default): the module's sample (MRP → R,
+        the reference, the law, the torque limit) generated as C (float64) by
+        thrusttrack.codegen and called through ctypes (codegen/fastcall.py), or JAX with a
+        BackendWarning when no C compiler is found or it does not translate; JAX: XLA;
+        C / C_FLOAT32: the C or an error.
 
     Messages
     --------
@@ -110,13 +115,10 @@ class TrackingModule(sysModel.SysModel):
     """
 
     def __init__(self, controller, dt, *, substeps: int = 1, limits: Limits | None = None, ext0=None,
-                 record: bool = True, record_every: int = 1, backend: str = "jax"):
+                 record: bool = True, record_every: int = 1, backend=Backend.AUTO):
         super().__init__()
-        if backend not in BACKENDS:  # codegen: the same sample, printed as C, via ctypes
-            raise ParameterError("backend", "must be 'jax', 'c' or 'c-float32' (the law compiled from generated C)", backend)
-        self.backend = backend
-        self._sample = sample_jit if backend == "jax" else compiled_function(
-            sample, precision="float32" if backend == "c-float32" else "float64", name="tt_basilisk", param_args=2)
+        self.backend = coerce_backend(backend)   # codegen: the same sample, printed as C, via ctypes
+        self._c = None   # the bound C call of the packed sample (built with the layout), or None: JAX
         for name in ("law", "params", "trajectory", "initial_ext", "body"):
             if not hasattr(controller, name):
                 raise ParameterError("controller", f"must be a thrusttrack controller (it has no .{name})", controller)
@@ -151,6 +153,8 @@ class TrackingModule(sysModel.SysModel):
         self._call_ns = period_ns // self.substeps
         self._h = self._call_ns / NS
         self._e = np.asarray(controller.body.thrust_axis, dtype=float)
+        self._e_list = self._e.tolist()
+        self._tau_written = None   # the torque array last put into its payload (held between samples)
         self._range = thrust_range(limits)
         self.scStateInMsg = messaging.SCStatesMsgReader()
         self.cmdForceOutMsg = messaging.CmdForceBodyMsg()
@@ -181,35 +185,37 @@ class TrackingModule(sysModel.SysModel):
             self._write(now, 0.0, np.zeros(3))
             return
         msg = self.scStateInMsg()
-        # one array (σ, r, v, ω) from the message's lists, one finiteness check
-        srvw = np.array(msg.sigma_BN + msg.r_BN_N + msg.v_BN_N + msg.omega_BN_B, dtype=float)
-        sigma, r, v, w = srvw[0:3], srvw[3:6], srvw[6:9], srvw[9:12]
+        # (σ, r, v, ω) from the message's lists, one finiteness check; an array at a sample only
+        srvw = msg.sigma_BN + msg.r_BN_N + msg.v_BN_N + msg.omega_BN_B
         t = now / NS
-        if not np.isfinite(srvw).all():
+        if not all(map(math.isfinite, srvw)):
             return self._fail(now, t)
         rec = None
         if k % self.substeps == 0:
+            srvw = np.array(srvw, dtype=float)
+            sigma, r, v, w = srvw[0:3], srvw[3:6], srvw[6:9], srvw[9:12]
             if self._u is None:
                 self._start(t, r, v, sigma, w)
-            if self.backend == "jax":
-                if self._packed is None:
-                    self._pack_layout(t, sigma, r, v, w)
-                p = self._packed
-                obs_leaves = () if self._obs is None else tuple(jax.tree.leaves(self._obs))
-                x = np.concatenate(((t,), srvw, (self._u, self._ud)) + obs_leaves)
+            if self._packed is None:
+                self._pack_layout(t, sigma, r, v, w)
+            p = self._packed
+            obs_leaves = () if self._obs is None else tuple(jax.tree.leaves(self._obs))
+            x = np.concatenate(((t,), srvw, (self._u, self._ud)) + obs_leaves)
+            call = self._c
+            if call is not None:   # the generated C of the same packed sample (codegen.fastcall)
+                with call.lock:
+                    call.x[...] = x
+                    if call() != 0:       # a non-finite result (the C zeroes it), as the check below
+                        return self._fail(now, t)
+                    out = call.y.astype(np.float64)
+            else:
                 out = np.asarray(sample_packed_jit(self.controller.law, p["defs"], p["leaves"], x))
                 if not np.isfinite(out).all():
                     return self._fail(now, t)
-                parts = [a.reshape(shape) for a, shape in zip(np.split(out, p["split"]), p["shapes"])]
-                n = p["n_rec"]
-                rec = jax.tree.unflatten(p["rec_def"], parts[:n])
-                obs_rate = None if p["rate_def"] is None else jax.tree.unflatten(p["rate_def"], parts[n:])
-            else:  # the generated C of the same sample, through ctypes (host arrays out)
-                rec, obs_rate = self._sample(self.controller.law, self.controller.params, self.controller.trajectory,
-                                             self.limits, np.asarray(t), sigma, r, v, w,
-                                             Ext(np.asarray(self._u), np.asarray(self._ud), self._obs))
-                if not (_finite_tree(rec) and _finite_tree(obs_rate)):
-                    return self._fail(now, t)
+            parts = [out[a:b].reshape(shape) for a, b, shape in p["slices"]]
+            n = p["n_rec"]
+            rec = jax.tree.unflatten(p["rec_def"], parts[:n])
+            obs_rate = None if p["rate_def"] is None else jax.tree.unflatten(p["rate_def"], parts[n:])
             self._held = (np.asarray(rec["torque"], dtype=float), float(rec["thrust_ddot"]), obs_rate)
             self._n_samples += 1
             if not (self.record and (k // self.substeps) % self.record_every == 0):
@@ -274,7 +280,8 @@ class TrackingModule(sysModel.SysModel):
             self._pack_layout(t, sigma, r, v, w)
             x = np.concatenate(((t,), sigma, r, v, w, (self._u, self._ud)) +
                                (() if self._obs is None else tuple(jax.tree.leaves(self._obs))))
-            jax.block_until_ready(sample_packed_jit(self.controller.law, self._packed["defs"], self._packed["leaves"], x))
+            if self._c is None:   # (the C, when chosen, was built by _pack_layout)
+                jax.block_until_ready(sample_packed_jit(self.controller.law, self._packed["defs"], self._packed["leaves"], x))
         finally:
             self._u, self._ud, self._obs, self._packed = saved
 
@@ -307,8 +314,19 @@ class TrackingModule(sysModel.SysModel):
         rate_leaves, rate_def = ([], None) if rate is None else jax.tree.flatten(rate)
         shapes = [a.shape for a in r_leaves] + [a.shape for a in rate_leaves]
         sizes = [int(np.prod(sh)) for sh in shapes]
+        ends = np.cumsum(sizes).tolist()
         self._packed = dict(defs=defs, leaves=tuple(leaves), rec_def=rec_def, n_rec=len(r_leaves), shapes=shapes,
-                            split=np.cumsum(sizes)[:-1], rate_def=rate_def)
+                            slices=[(e - n, e, sh) for e, n, sh in zip(ends, sizes, shapes)], rate_def=rate_def)
+        law, obs_def = c.law, defs[3]
+
+        def build():
+            fn = fast_function(lambda prm, tr, lim, x: sample_vector(law, prm, tr, lim, x, obs_def),
+                               (c.params, c.trajectory, self.limits), (np.zeros(15 + 3 * (0 if obs_def is None else obs_def.num_leaves)),),
+                               name="tt_basilisk", precision=self.backend.precision,
+                               key=("basilisk.sample_vector", law, str(obs_def)))
+            return fn.bind(c.params, c.trajectory, self.limits)
+
+        self._c = select_c(self.backend, "TrackingModule", build)
 
     def _raise(self, exc: Exception) -> None:
         """Keep ``exc`` in :attr:`error` and raise it. (Basilisk's director turns an
@@ -332,7 +350,10 @@ class TrackingModule(sysModel.SysModel):
     def _write(self, now: int, thrust: float, tau: np.ndarray) -> None:
         # the payloads are made once and refilled (write copies them into the message)
         f, m = self._payloads
-        f.forceRequestBody = (self._e * thrust).tolist()
+        e0, e1, e2 = self._e_list
+        f.forceRequestBody = [e0 * thrust, e1 * thrust, e2 * thrust]   # e·thrust, as NumPy's product
         self.cmdForceOutMsg.write(f, now, self.moduleID)
-        m.torqueRequestBody = np.asarray(tau, dtype=float).tolist()
+        if tau is not self._tau_written:   # the held torque is the same array until the next sample
+            m.torqueRequestBody = np.asarray(tau, dtype=float).tolist()
+            self._tau_written = tau
         self.cmdTorqueOutMsg.write(m, now, self.moduleID)

@@ -10,6 +10,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..._validate import finite_scalar
+from ...backend import Backend
 from ...body import validate_state
 from ...checks import check_reference, check_step
 from ...errors import ParameterError
@@ -50,7 +51,7 @@ def _check_plant(plant: Plant) -> None:
 
 
 def build(controller, state0, *, dt, control_rate, plant: Plant | None = None, limits=None,
-          record_every: int = 1, ext0=None, backend: str = "jax") -> BasiliskRun:
+          record_every: int = 1, ext0=None, backend=Backend.AUTO) -> BasiliskRun:
     """A Basilisk simulation of ``controller`` flying a ``Spacecraft`` hub.
 
     The hub has the plant's mass and inertia (about its centre of mass, B = C), the

@@ -9,6 +9,8 @@ world, as in thrusttrack.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ... import so3
@@ -16,7 +18,7 @@ from ...body import State
 from ...errors import ParameterError
 from .vehicle import hover_rotor_speed
 
-__all__ = ["FLAT_KEYS", "field_array", "state_from_rotorpy", "flat_arrays", "initial_state"]
+__all__ = ["FLAT_KEYS", "field_array", "state_from_rotorpy", "flat_arrays", "initial_state", "quaternion_xyzw"]
 
 FLAT_KEYS = ("x", "x_dot", "x_ddot", "x_dddot", "x_ddddot")
 
@@ -72,3 +74,28 @@ def initial_state(state: State, quad_params) -> dict:
     return {"x": np.asarray(state.p, dtype=float).copy(), "v": np.asarray(state.v, dtype=float).copy(),
             "q": so3.to_quaternion(R, order="xyzw"), "w": np.asarray(state.w, dtype=float).copy(),
             "wind": np.zeros(3), "rotor_speeds": np.full(int(quad_params["num_rotors"]), hover_rotor_speed(quad_params))}
+
+
+def quaternion_xyzw(R9) -> np.ndarray:
+    """``so3.to_quaternion(R, order="xyzw")`` of R given as its 9 entries row-major (a list of
+    floats), in Python floats: the same branches and formulas (scalar part ≥ 0, normalised),
+    equal to rounding (the per-call path of the C back end, where NumPy's small-array calls
+    would cost more than the law)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R9
+    tr = r00 + r11 + r22
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        w, x, y, z = 0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s
+    elif r00 > r11 and r00 > r22:
+        s = math.sqrt(1.0 + r00 - r11 - r22) * 2
+        w, x, y, z = (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
+    elif r11 > r22:
+        s = math.sqrt(1.0 + r11 - r00 - r22) * 2
+        w, x, y, z = (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
+    else:
+        s = math.sqrt(1.0 + r22 - r00 - r11) * 2
+        w, x, y, z = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return np.array((x / n, y / n, z / n, w / n))

@@ -15,7 +15,8 @@ import numpy as np
 from ... import gains, so3
 from ..._validate import finite_scalar
 from ...body import State
-from ...codegen import compiled_function
+from ...backend import Backend, coerce_backend
+from ...codegen.fastcall import fast_function, select_c
 from ...errors import ParameterError
 from ...laws import Backstepping, Heading, Observer
 from ...laws.extension import Ext, initial_ext
@@ -24,14 +25,14 @@ from ...laws.baselines import desired_frame
 from ...trajectories import Hover
 from ...trajectories.base import Reference
 from ...trajectories.piecewise import yaw_heading
-from .boundary import field_array, flat_arrays
-from .step import Consts, Layout, c_update_step, update_step
+from .boundary import FLAT_KEYS, field_array, flat_arrays, quaternion_xyzw
+from .step import IN_SIZE, Consts, Layout, c_update_step, update_step
 from .vehicle import (GRAVITY, allocation, body_from_quad_params, check_quad_params, known_forces,
                       known_torques)
 
 __all__ = ["RotorPyController", "Stats", "ABSTRACTIONS", "BACKENDS", "law_step"]
 
-BACKENDS = ("jax", "c", "c-float32")
+BACKENDS = tuple(b.value for b in Backend)   # the values tt.Backend accepts as strings
 
 ABSTRACTIONS = ("cmd_motor_speeds", "cmd_motor_thrusts", "cmd_ctbm")
 
@@ -112,9 +113,11 @@ class RotorPyController:
     thrust_feedback : feed the observer the thrust of the measured rotor speeds
         (``state['rotor_speeds']``, required) instead of the law's u
     bandwidth_fraction : in (0, 1], see ``bandwidth``
-    backend : "jax" (default), or "c" / "c-float32": the adapter's whole compiled call
-        (:func:`.step.update_step`: the states' advance, conversions, law, lag compensation,
-        mixer) generated as C by thrusttrack.codegen and called through ctypes
+    backend : tt.Backend (or its string value). AUTO (default): the adapter's whole compiled
+        call (:func:`.step.update_step`: the states' advance, conversions, law, lag
+        compensation, mixer) generated as C (float64) by thrusttrack.codegen and called
+        through ctypes (codegen/fastcall.py), or JAX with a BackendWarning when no C compiler
+        is found or it does not translate; JAX: XLA; C / C_FLOAT32: the C or an error
 
     Attributes
     ----------
@@ -124,12 +127,10 @@ class RotorPyController:
     def __init__(self, quad_params, *, controller=None, bandwidth=None, damping=0.8, level_ratio=2.0,
                  observer=True, observer_ratio=2.0, rotor_drag=True, lag_compensation=True, heading=None,
                  sample_rate=100.0, hold_after=None, control_abstraction="cmd_motor_speeds", min_damping=0.6,
-                 thrust_feedback=True, bandwidth_fraction=0.6, backend="jax"):
+                 thrust_feedback=True, bandwidth_fraction=0.6, backend=Backend.AUTO):
         qp = check_quad_params(quad_params)
-        if backend not in BACKENDS:
-            raise ParameterError("backend", "must be 'jax', 'c' or 'c-float32' (the law compiled from generated C)", backend)
-        self.backend = backend  # codegen: the same update_step, printed as C and called through ctypes
-        self._c_steps = {}      # first call of a flight or not -> its compiled C (built at first use)
+        self.backend = coerce_backend(backend)  # codegen: the same update_step, printed as C, via ctypes
+        self._c_steps = {}      # first call of a flight or not -> its bound C call, or None: JAX
         if not isinstance(thrust_feedback, bool):
             raise ParameterError("thrust_feedback", "must be True or False", thrust_feedback)
         self.thrust_feedback = thrust_feedback
@@ -200,17 +201,25 @@ class RotorPyController:
         self._layout = None
         self.reset()
 
-    def _step(self, first: bool, inp, carry):
-        """update_step as generated C (backend "c" / "c-float32"): the law's parameters and the
-        constants in the C parameter struct, the packed vectors as the C call's in and out."""
-        fn = self._c_steps.get(first)
-        if fn is None:
-            fn = self._c_steps[first] = compiled_function(
-                functools.partial(c_update_step, desired_force=self.controller.desired_force, layout=self._layout,
-                                  first=first),
-                precision="float32" if self.backend == "c-float32" else "float64",
-                name=f"tt_rotorpy_{'start' if first else 'step'}", param_args=1)
-        return fn(self.controller.law, self.controller.params, self._consts, inp, carry)
+    def _c_step(self, first: bool):
+        """update_step as generated C (codegen.fastcall, bound once): the law's parameters and
+        the constants in the C parameter struct, the packed vectors as the call's input; None
+        for JAX (Backend.JAX, or AUTO when the C cannot be built: a BackendWarning says why)."""
+        if first in self._c_steps:
+            return self._c_steps[first]
+        law, params, lay, df = self.controller.law, self.controller.params, self._layout, self.controller.desired_force
+
+        def build():
+            fn = fast_function(
+                lambda prm, c, inp, carry: c_update_step(law, prm, c, inp, carry, desired_force=df, layout=lay,
+                                                         first=first),
+                (params, self._consts), (np.zeros(IN_SIZE), np.zeros(lay.n_carry)),
+                name=f"tt_rotorpy_{'start' if first else 'step'}", precision=self.backend.precision,
+                key=("rotorpy.update_step", law, df, lay, first))
+            return fn.bind(params, self._consts)
+
+        call = self._c_steps[first] = select_c(self.backend, "RotorPyController.update", build)
+        return call
 
     # -- state held between calls -------------------------------------------
     def reset(self) -> None:
@@ -242,37 +251,62 @@ class RotorPyController:
     def update(self, t, state, flat_output) -> dict:
         """RotorPy's controller call: the commands for the coming period (every key RotorPy stacks).
 
-        One compiled call (:func:`.step.update_step`): the host only checks and packs the
-        inputs and unpacks the outputs."""
+        One compiled call (:func:`.step.update_step`, as C or JAX): the host only checks and
+        packs the inputs and unpacks the outputs."""
         t = finite_scalar("t", t)
+        first = self.t_prev is None or t < self.t_prev
+        if first:
+            self.reset()
+        call = self._c_steps.get(first, False) if self._layout is not None else False
+        if call is not False and call is not None:
+            out = self._update_c(call, t, state, flat_output, first)
+            if out is not None:
+                return out
+        return self._update_jax(t, state, flat_output, first)
+
+    def _period(self, t, first):
+        """(dt, carry) of this call; ParameterError when the call is not one period after the last."""
+        if first:
+            return 0.0, np.zeros(self._layout.n_carry)
+        dt = t - self.t_prev
+        if abs(dt - self.h) > 1e-6 * self.h and dt > 0:
+            raise ParameterError("sample_rate", f"the controller was called {dt:.6g} s after its previous call, but it "
+                                 f"was built for sample_rate = {self.sample_rate:g} Hz (period {self.h:.6g} s): build "
+                                 "it with the Environment's sim_rate")
+        return dt, self._carry
+
+    def _measured_thrust(self, state) -> float:
+        if not self.thrust_feedback:
+            return 0.0
+        if "rotor_speeds" not in state:
+            raise ParameterError("state['rotor_speeds']", "is missing: the observer uses the measured rotor speeds; "
+                                 "build the controller with thrust_feedback=False to use the commanded thrust")
+        return float(self.f_to_TM[0] @ (self.k_eta * field_array(state, "rotor_speeds", "state", (self.f_to_TM.shape[0],)) ** 2))
+
+    def _update_jax(self, t, state, flat_output, first) -> dict:
+        """The call with every input checked field by field (and under JAX unless the C is chosen)."""
         s = (field_array(state, "x", "state"), field_array(state, "v", "state"), field_array(state, "q", "state", (4,)),
              field_array(state, "w", "state"))
         hold = self.hold_after is not None and t > self.hold_after
         P, Y = flat_arrays(flat_output, hold)
-        T_meas = 0.0
-        if self.thrust_feedback:
-            if "rotor_speeds" not in state:
-                raise ParameterError("state['rotor_speeds']", "is missing: the observer uses the measured rotor speeds; "
-                                     "build the controller with thrust_feedback=False to use the commanded thrust")
-            T_meas = float(self.f_to_TM[0] @ (self.k_eta * field_array(state, "rotor_speeds", "state", (self.f_to_TM.shape[0],)) ** 2))
-        first = self.t_prev is None or t < self.t_prev
-        if first:
-            self.reset()
-            if self._layout is None:
-                self._layout = self._layout_for(s, P, Y)
-            dt, carry = 0.0, np.zeros(self._layout.n_carry)
-        else:
-            dt = t - self.t_prev
-            if abs(dt - self.h) > 1e-6 * self.h and dt > 0:
-                raise ParameterError("sample_rate", f"the controller was called {dt:.6g} s after its previous call, but it "
-                                     f"was built for sample_rate = {self.sample_rate:g} Hz (period {self.h:.6g} s): build "
-                                     "it with the Environment's sim_rate")
-            carry = self._carry
+        T_meas = self._measured_thrust(state)
+        if self._layout is None:
+            self._layout = self._layout_for(s, P, Y)
+        call = self._c_step(first)
+        dt, carry = self._period(t, first)
         T_prev = T_meas if self._T_meas_prev is None else self._T_meas_prev
         inp = np.concatenate(s + (P.ravel(), Y, (dt, T_meas, T_prev)))
-        out = np.asarray(self._step(first, inp, carry) if self.backend != "jax" else update_step(
-                                     self.controller.law, self.controller.desired_force, self._layout, first,
-                                     self._params_def, self._params_leaves, self._consts, inp, carry))
+        out = None
+        if call is not None:
+            with call.lock:
+                call.x[...] = np.concatenate((inp, carry))
+                code = call()
+                out = call.y.astype(np.float64) if code == 0 else None
+            # a non-finite result (status 3: the C zeroes it): the same call under JAX, whose
+            # non-finite command is reported below as under Backend.JAX
+        if out is None:
+            out = np.asarray(update_step(self.controller.law, self.controller.desired_force, self._layout, first,
+                                         self._params_def, self._params_leaves, self._consts, inp, carry))
         lay = self._layout
         carry_new, speed, thrusts, Rd, cmd_w, cmd_acc, clipped = np.split(out, np.cumsum(lay.out_sizes)[:-1])
         n_ext = lay.n_ext
@@ -295,3 +329,75 @@ class RotorPyController:
                 "cmd_w": cmd_w,
                 "cmd_v": P[1].copy(),
                 "cmd_acc": cmd_acc}
+
+    def _update_c(self, call, t, state, flat_output, first):
+        """The call through the bound C (codegen.fastcall): RotorPy's arrays assigned into the
+        C input's views, one C call, the commands read as views of one output copy. The shapes
+        are checked here; finiteness by the C (status 1). None on anything else than a clean
+        call of arrays of the right shapes and finite values: :meth:`_update_jax` then checks
+        field by field (the named errors) and makes the call."""
+        if not (isinstance(state, dict) and isinstance(flat_output, dict)):
+            return None
+        get = state.get
+        x, v, q, w = get("x"), get("v"), get("q"), get("w")
+        flat = [flat_output.get(k) for k in FLAT_KEYS]
+        if not (_arrays(x, v, w) and type(q) is np.ndarray and q.shape == (4,) and q.dtype.kind == "f"
+                and _arrays(*flat)):
+            return None
+        yaw, yaw_dot, yaw_ddot = flat_output.get("yaw"), flat_output.get("yaw_dot"), flat_output.get("yaw_ddot", 0.0)
+        if not (isinstance(yaw, _NUMBER) and isinstance(yaw_dot, _NUMBER) and isinstance(yaw_ddot, _NUMBER)):
+            return None
+        T_meas = self._measured_thrust(state)
+        dt, carry = self._period(t, first)
+        T_prev = T_meas if self._T_meas_prev is None else self._T_meas_prev
+        hold = self.hold_after is not None and t > self.hold_after
+        lay = self._layout
+        with call.lock:
+            xi, xc = call.inputs
+            xi[0:3] = x
+            xi[3:6] = v
+            xi[6:10] = q
+            xi[10:13] = w
+            if hold:
+                xi[13:16] = flat[0]
+                xi[16:28] = 0.0
+                xi[28:34] = (yaw, 0.0, 0.0, dt, T_meas, T_prev)
+            else:
+                for k in range(5):
+                    xi[13 + 3 * k:16 + 3 * k] = flat[k]
+                xi[28:34] = (yaw, yaw_dot, yaw_ddot, dt, T_meas, T_prev)
+            xc[...] = carry
+            code = call()
+            if code != 0:
+                return None
+            out = call.y.astype(np.float64)
+        cmd_v = np.zeros(3) if hold else np.array(flat[1], dtype=float)
+        k = lay.n_carry
+        n = lay.n_rotors
+        carry_new, speed, thrusts = out[:k], out[k:k + n], out[k + n:k + 2 * n]
+        k += 2 * n
+        self._carry = carry_new
+        self._T_meas_prev = T_meas if self.thrust_feedback else None
+        self.stats.calls += 1
+        self.stats.saturated += int(out[k + 15])
+        self.t_prev = t
+        wrench = self.f_to_TM @ thrusts
+        return {"cmd_motor_speeds": speed,
+                "cmd_motor_thrusts": thrusts,
+                "cmd_thrust": float(wrench[0]),
+                "cmd_moment": wrench[1:],
+                "cmd_q": quaternion_xyzw(out[k:k + 9].tolist()),
+                "cmd_w": out[k + 9:k + 12],
+                "cmd_v": cmd_v,
+                "cmd_acc": out[k + 12:k + 15]}
+
+
+_NUMBER = (float, int, np.floating, np.integer)
+
+
+def _arrays(*arrays) -> bool:
+    """Every one a float ndarray of shape (3,)."""
+    for a in arrays:
+        if type(a) is not np.ndarray or a.shape != (3,) or a.dtype.kind != "f":
+            return False
+    return True
