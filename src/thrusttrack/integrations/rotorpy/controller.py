@@ -1,6 +1,11 @@
 """The controller: thrusttrack's law as a RotorPy controller (``update(t, state,
 flat_output)`` → the dict of commands RotorPy stacks), holding the controller's own
-states (u, u̇, the observer) between calls."""
+states (u, u̇, the observer) between calls.
+
+One concept: the RotorPy controller object — its design from the vehicle, the states it
+holds between calls, and its per-call path (checks, one compiled call as C or JAX, the
+command dict).
+"""
 
 from __future__ import annotations
 
