@@ -34,7 +34,7 @@ def _controller(backend):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)     # RotorPy's Crazyflie has Ixx + Iyy < Izz
         if "jax" not in _DESIGNED:
-            _DESIGNED["jax"] = trp.RotorPyController(CF, sample_rate=RATE)
+            _DESIGNED["jax"] = trp.RotorPyController(CF, sample_rate=RATE, backend="jax")   # the default is AUTO (C)
         designed = _DESIGNED["jax"]
         if backend == "jax":
             designed.reset()
