@@ -12,6 +12,9 @@ Exactly the calls of issue 14's table, side by side with RotorPy in the same pro
 
 Every time is the wall time of the public call (host arrays in, host arrays out), the
 median of repeats; the internal rows of sections (a)-(d) time the best internal paths.
+The one-state calls run with their default back end (Backend.AUTO: the generated C when a
+compiler is found) and again with ``backend=tt.Backend.JAX`` (XLA), both reported.
+``THRUSTTRACK_BENCH_E=calls`` runs only the one-state rows (evaluate, RotorPy, Basilisk).
 """
 
 from __future__ import annotations
@@ -59,11 +62,19 @@ def bench_evaluate(robust_ctrl, nominal_ctrl, repeats, quick, row, timed):
                      R=tt.so3.random_rotation(rng, max_angle=0.2), w=rng.normal(scale=0.1, size=3))
         e0 = ctrl.initial_ext(0.37, s)
         ext = (float(e0.u), 0.0)  # what a user writes: a (u, u̇) pair of floats
-        ctrl.evaluate(0.37, s, ext)
+        tic = time.perf_counter()
+        ctrl.evaluate(0.37, s, ext)   # the first call generates and builds the C (or loads it)
+        first = time.perf_counter() - tic
         med, mn = _per_call(lambda: ctrl.evaluate(0.37, s, ext), calls, repeats, timed)
         row(SECTION, f"ctrl.evaluate, {name}", "one call (host state, (u, u_dot))", med * 1e6, "µs",
-            minimum=mn * 1e6, repeats=repeats)
+            minimum=mn * 1e6, repeats=repeats, note=f"default backend (AUTO); first call {first:.2f} s")
         out[name.split()[0]] = med
+        jax_b = tt.Backend.JAX
+        ctrl.evaluate(0.37, s, ext, backend=jax_b)
+        med, mn = _per_call(lambda: ctrl.evaluate(0.37, s, ext, backend=jax_b), calls, repeats, timed)
+        row(SECTION, f"ctrl.evaluate, {name}, JAX", "one call, backend=Backend.JAX", med * 1e6, "µs",
+            minimum=mn * 1e6, repeats=repeats)
+        out[name.split()[0] + "_jax"] = med
     return out
 
 
@@ -92,15 +103,32 @@ def bench_rotorpy_calls(repeats, quick, row, timed):
         ours.update(t, state, traj.update(t))
 
     flat = traj.update(0.37)
-    ours_call()
+    tic = time.perf_counter()
+    ours_call()   # the flight's first call: its C generated and built (or loaded)
+    ours_call()   # the next: the step's C
+    first = time.perf_counter() - tic
     m_se3, n_se3 = _per_call(lambda: se3.update(0.37, state, flat), calls, repeats, timed)
     m_ours, n_ours = _per_call(ours_call, calls, repeats, timed)
     m_traj, _ = _per_call(lambda: traj.update(0.37), calls, repeats, timed)
+    jx = RotorPyController(qp, controller=ours.controller, backend=tt.Backend.JAX)   # the same law, under XLA
+    clock_j = {"k": 0}
+
+    def jax_call():
+        t = 0.37 + clock_j["k"] * h
+        clock_j["k"] += 1
+        jx.update(t, state, traj.update(t))
+
+    jax_call()
+    m_jax, n_jax = _per_call(jax_call, calls, repeats, timed)
     row(SECTION, "SE3Control(quad_params).update", "one call (RotorPy baseline)", m_se3 * 1e6, "µs",
         minimum=n_se3 * 1e6, repeats=repeats)
     row(SECTION, "RotorPyController(quad_params).update", "one call (incl. traj.update)", m_ours * 1e6, "µs",
-        minimum=n_ours * 1e6, repeats=repeats, note=f"RotorPy's traj.update alone {m_traj * 1e6:.1f} µs")
-    return dict(se3_update_s=m_se3, rotorpy_controller_update_s=m_ours - m_traj, traj_update_s=m_traj)
+        minimum=n_ours * 1e6, repeats=repeats, note=f"default backend (AUTO); RotorPy's traj.update alone "
+                                                    f"{m_traj * 1e6:.1f} µs; first two calls {first:.2f} s")
+    row(SECTION, "RotorPyController(..., backend=JAX).update", "one call (incl. traj.update)", m_jax * 1e6, "µs",
+        minimum=n_jax * 1e6, repeats=repeats)
+    return dict(se3_update_s=m_se3, rotorpy_controller_update_s=m_ours - m_traj, traj_update_s=m_traj,
+                rotorpy_controller_jax_update_s=m_jax - m_traj)
 
 
 def bench_simulate_defaults(nominal_factory, repeats, quick, row, timed):
@@ -164,19 +192,31 @@ def bench_basilisk_step(repeats, quick, row):
             acc["s"] += time.perf_counter() - tic
             acc["n"] += 1
 
+    init = cls.__init__
+
+    def jax_init(self, *a, **k):   # run_scenario builds the module with its default backend
+        init(self, *a, **dict(k, backend=tt.Backend.JAX))
+
     cls.UpdateState = timed_update
+    out = {}
     try:
-        per = []
-        for _ in range(1 if quick else 2):
-            acc.update(n=0, s=0.0)
-            bsk.run_scenario(scenario)
-            per.append(acc["s"] / max(acc["n"], 1))
+        for label in ("default", "jax"):
+            cls.__init__ = init if label == "default" else jax_init
+            per = []
+            for _ in range(1 if quick else 2):
+                acc.update(n=0, s=0.0)
+                bsk.run_scenario(scenario)
+                per.append(acc["s"] / max(acc["n"], 1))
+            out[label] = float(np.median(per))
+            case = "Basilisk TrackingModule.UpdateState" + ("" if label == "default" else ", JAX")
+            row(SECTION, case, "Python per control step", out[label] * 1e6, "µs",
+                minimum=float(np.min(per)) * 1e6, repeats=len(per),
+                note=f"{acc['n']} calls in the last run (nanosat); "
+                     + ("default backend (AUTO)" if label == "default" else "backend=Backend.JAX"))
     finally:
         cls.UpdateState = orig
-    med = float(np.median(per))
-    row(SECTION, "Basilisk TrackingModule.UpdateState", "Python per control step", med * 1e6, "µs",
-        minimum=float(np.min(per)) * 1e6, repeats=len(per), note=f"{acc['n']} calls in the last run (nanosat)")
-    return med
+        cls.__init__ = init
+    return out["default"]
 
 
 def bench_cli_commands(repeats, quick, row):
@@ -213,10 +253,13 @@ def run(nominal_factory, robust_ctrl, repeats, quick, row, timed):
     res = {}
     res["evaluate"] = bench_evaluate(robust_ctrl, nominal_factory(None), repeats, quick, row, timed)
     res["rotorpy"] = bench_rotorpy_calls(repeats, quick, row, timed)
-    res["simulate"] = bench_simulate_defaults(nominal_factory, repeats, quick, row, timed)
-    res["environment_run"] = bench_environment_run(repeats, quick, row)
+    calls_only = os.environ.get("THRUSTTRACK_BENCH_E") == "calls"
+    if not calls_only:
+        res["simulate"] = bench_simulate_defaults(nominal_factory, repeats, quick, row, timed)
+        res["environment_run"] = bench_environment_run(repeats, quick, row)
     res["basilisk_step_s"] = bench_basilisk_step(repeats, quick, row)
-    res["cli"] = bench_cli_commands(repeats, quick, row)
+    if not calls_only:
+        res["cli"] = bench_cli_commands(repeats, quick, row)
     return res
 
 
@@ -228,7 +271,11 @@ def ratios(res) -> dict:
         r["evaluate_nominal_vs_se3control"] = rp["se3_update_s"] / res["evaluate"]["nominal"]
         r["evaluate_robust_vs_se3control"] = rp["se3_update_s"] / res["evaluate"]["robust"]
         r["rotorpy_controller_vs_se3control"] = rp["se3_update_s"] / rp["rotorpy_controller_update_s"]
-    if res.get("environment_run"):
+        # the same calls under backend=Backend.JAX (reported, no target)
+        r["evaluate_nominal_jax_vs_se3control"] = rp["se3_update_s"] / res["evaluate"]["nominal_jax"]
+        r["evaluate_robust_jax_vs_se3control"] = rp["se3_update_s"] / res["evaluate"]["robust_jax"]
+        r["rotorpy_controller_jax_vs_se3control"] = rp["se3_update_s"] / rp["rotorpy_controller_jax_update_s"]
+    if res.get("environment_run") and res.get("simulate"):
         for k, v in res["simulate"].items():
             r[f"simulate_defaults_{k}_vs_environment_run"] = v / res["environment_run"]
     if res.get("basilisk_step_s") is not None:

@@ -76,14 +76,13 @@ def _compiled(law, params, trajectory, n_obs: tuple[int, int]):
 
 _NUMBER = (float, int, np.floating, np.integer)
 _ROT_TOL = 1e-6  # as body.check_state
+_ROT_TOL2 = _ROT_TOL * _ROT_TOL
 
 
-def _quick_check(t, state, ext):
-    """(p, v, R, w, u, u̇) for the common call, a State of numeric arrays and (u, u̇) of numbers
-    without an observer or a disturbance, after a few checks: the kinds, the shapes, and R ∈
-    SO(3) (‖RᵀR − I‖ ≤ 1e-6, det > 0) as ``check_state`` tests it. None when any of it does
-    not hold or the inputs are of another kind: the field-by-field checks then run, and they
-    name the field. (Finiteness is the caller's: one test over the packed vector.)"""
+def _quick_kinds(t, state, ext):
+    """(p, v, R, w, u, u̇) for the common call, a State of numeric arrays of the right shapes
+    and (u, u̇) of numbers without an observer or a disturbance; None for anything else (the
+    field-by-field checks then run, and they name the field)."""
     if not isinstance(state, State):
         return None
     if isinstance(ext, Ext):
@@ -104,15 +103,29 @@ def _quick_check(t, state, ext):
         return None
     if p.shape != (3,) or v.shape != (3,) or R.shape != (3, 3) or w.shape != (3,):
         return None
-    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
-    # RᵀR − I entry by entry, and det R, in Python floats (cheaper than NumPy calls on 3×3)
+    return p, v, R, w, u, ud
+
+
+def _rotation_measures(a, b, c, d, e, f, g, h, i):
+    """(‖RᵀR − I‖², det R) of R = [[a, b, c], [d, e, f], [g, h, i]], entry by entry (Python
+    floats here; traced into the C law by :func:`_c_law`, the same operations)."""
     e00, e11, e22 = a * a + d * d + g * g - 1.0, b * b + e * e + h * h - 1.0, c * c + f * f + i * i - 1.0
     e01, e02, e12 = a * b + d * e + g * h, a * c + d * f + g * i, b * c + e * f + h * i
     err2 = e00 * e00 + e11 * e11 + e22 * e22 + 2.0 * (e01 * e01 + e02 * e02 + e12 * e12)
     det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    return err2, det
+
+
+def _quick_check(t, state, ext):
+    """:func:`_quick_kinds`, and R ∈ SO(3) (‖RᵀR − I‖ ≤ 1e-6, det > 0) as ``check_state``
+    tests it. (Finiteness is the caller's: one test over the packed vector.)"""
+    q = _quick_kinds(t, state, ext)
+    if q is None:
+        return None
+    err2, det = _rotation_measures(*q[2].ravel().tolist())
     if not (err2 <= _ROT_TOL * _ROT_TOL and det > 0):
         return None
-    return p, v, R, w, u, ud
+    return q
 
 
 def _quick_pack(t, state, ext):
@@ -158,6 +171,9 @@ class _CLaw:
 
     def __init__(self, call):
         self.call = call
+        # float64: R's check comes back from the C (out[28:30]) as check_state computes it; in
+        # float32 it would not be the same decision, so it is made in Python first
+        self.f64 = call.fn.dtype == np.float64
         x = call.x
         self.x, self.p, self.v, self.R, self.w = x, x[1:4], x[4:7], x[7:16].reshape(3, 3), x[16:19]
         self.lock = call.lock
@@ -186,9 +202,17 @@ class _CLaw:
             return code, y
 
 
+def _c_packed(law, params, trajectory, x, n_obs):
+    """:func:`_packed`, then (‖RᵀR − I‖², det R) of x's R: the C checks the rotation of the
+    common call in the same call (out[28], out[29])."""
+    out = _packed(law, params, trajectory, x, n_obs)
+    err2, det = _rotation_measures(*(x[7 + k] for k in range(9)))
+    return jnp.concatenate([out, jnp.stack([err2, det])])
+
+
 def _c_law(law, params, trajectory, n_obs, precision):
     n = 27 + n_obs[0] + n_obs[1]
-    fn = fast_function(lambda prm, tr, x: _packed(law, prm, tr, x, n_obs), (params, trajectory), (np.zeros(n),),
+    fn = fast_function(lambda prm, tr, x: _c_packed(law, prm, tr, x, n_obs), (params, trajectory), (np.zeros(n),),
                        name="tt_evaluate", precision=precision, key=("evaluate", law, n_obs))
     return _CLaw(fn.bind(params, trajectory))
 
@@ -212,12 +236,13 @@ def evaluate(controller, t, state, ext, disturbance=None, *, backend=Backend.AUT
         else:
             fn = _cached(controller, (0, 0), backend)
         if type(fn) is _CLaw:
-            q = _quick_check(t, state, ext)
+            q = _quick_kinds(t, state, ext) if fn.f64 else _quick_check(t, state, ext)
             if q is not None:
                 code, y = fn.quick(t, *q)
-                if code == 0:
+                if code == 0 and y[28] <= _ROT_TOL2 and y[29] > 0:
                     return _unpack_c(y)
-                # a non-finite input: the checks below name it; a non-finite output: JAX's numbers
+                # a non-finite input or R not a rotation: the checks below name it; a
+                # non-finite output: JAX's numbers
         else:
             x = _quick_pack(t, state, ext)
             if x is not None:
