@@ -1,8 +1,8 @@
 """The one-state calls under the generated C (codegen/fastcall.py, the default Backend.AUTO).
 
 * ``ctrl.evaluate`` under Backend.C equals Backend.JAX at 120 random states (nominal, full
-  robust, observer of the force, observer of force and torque; the common call and the call
-  with a disturbance) to 1e-12 of each quantity's size over the sample — the tolerance of
+  robust, observer of the force, observer of force and torque, a FromFunction reference; the
+  common call and the call with a disturbance) to 1e-12 of each quantity's size over the sample — the tolerance of
   tests/test_codegen.py (measured ≤ 4e-16 there; the sizes as there: max |q| over the states).
 * Bad input gets the same named errors under every backend.
 * AUTO without a C compiler ($CC a missing program) warns BackendWarning and gives JAX's numbers
@@ -39,6 +39,9 @@ CASES = {
                                                 observer=tt.Observer(gain=3.0), **GAINS),
     "observer (force and torque)": lambda: tt.Backstepping(quadrotor(), TRAJ, forces=[G, QD], redesign=RD, **GAINS,
                                                            observer=tt.Observer(gain=3.0, torque_gain=2.0)),
+    # the reference's derivatives by Taylor-mode AD (jet: lgamma of constants, folded by the walker)
+    "nominal, FromFunction": lambda: tt.Backstepping(quadrotor(), tt.trajectories.FromFunction(TRAJ.position),
+                                                     forces=[G], **GAINS),
 }
 FIELDS = ("torque", "thrust_ddot", "V", "W", "z0", "z1", "z2", "residuals", "heading_error", "V_heading", "g_d")
 

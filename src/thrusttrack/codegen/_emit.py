@@ -69,7 +69,7 @@ _FN1 = {"abs": "fabs", "sqrt": "sqrt", "sin": "sin", "cos": "cos", "tan": "tan",
         "acos": "acos", "atan": "atan", "sinh": "sinh", "cosh": "cosh", "tanh": "tanh", "exp": "exp",
         "log": "log", "log1p": "log1p", "expm1": "expm1", "floor": "floor", "ceil": "ceil",
         "cbrt": "cbrt", "exp2": "exp2", "round": "round", "erf": "erf", "asinh": "asinh",
-        "acosh": "acosh", "atanh": "atanh"}
+        "acosh": "acosh", "atanh": "atanh", "lgamma": "lgamma"}
 _FN2 = {"atan2": "atan2", "pow": "pow", "rem": "fmod"}
 
 

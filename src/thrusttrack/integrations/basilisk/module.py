@@ -59,6 +59,9 @@ def sample_packed(law_fn, defs, leaves, x):
     return sample_vector(law_fn, params, traj, limits, x, obs_def)
 
 
+_LAYOUTS: dict = {}   # (law, treedefs, leaf shapes) -> the packed output's layout (TrackingModule._pack_layout)
+
+
 def sample_vector(law_fn, params, traj, limits, x, obs_def):
     """:func:`sample` at the packed x, as one packed vector (the body of :func:`sample_packed`;
     the form the C back end compiles, params, trajectory and limits in its parameter struct)."""
@@ -298,25 +301,31 @@ class TrackingModule(sysModel.SysModel):
 
     def _pack_layout(self, t, sigma, r, v, w) -> None:
         """The packed call's static parts (treedefs, device leaves) and output layout, once
-        per flight (the shapes from an abstract evaluation: nothing runs)."""
+        per flight; the layout (the shapes from an abstract evaluation: nothing runs) once per
+        law and structure in a process (:data:`_LAYOUTS`), so that a flight does not trace."""
         c = self.controller
         leaves, defs = [], []
         for tree in (c.params, c.trajectory, self.limits):
             lv, td = jax.tree.flatten(tree)
-            leaves += [jnp.asarray(a) for a in lv]
+            leaves += lv
             defs.append(td)
         obs_def = None if self._obs is None else jax.tree.structure(self._obs)
         defs = tuple(defs) + (obs_def,)
-        ext = Ext(np.asarray(self._u), np.asarray(self._ud), self._obs)
-        rec, rate = jax.eval_shape(lambda *a: sample(c.law, *a), c.params, c.trajectory, self.limits,
-                                   np.asarray(t), sigma, r, v, w, ext)
-        r_leaves, rec_def = jax.tree.flatten(rec)
-        rate_leaves, rate_def = ([], None) if rate is None else jax.tree.flatten(rate)
-        shapes = [a.shape for a in r_leaves] + [a.shape for a in rate_leaves]
-        sizes = [int(np.prod(sh)) for sh in shapes]
-        ends = np.cumsum(sizes).tolist()
-        self._packed = dict(defs=defs, leaves=tuple(leaves), rec_def=rec_def, n_rec=len(r_leaves), shapes=shapes,
-                            slices=[(e - n, e, sh) for e, n, sh in zip(ends, sizes, shapes)], rate_def=rate_def)
+        key = (c.law, defs, tuple(np.shape(a) for a in leaves),
+               () if self._obs is None else tuple(np.shape(a) for a in jax.tree.leaves(self._obs)))
+        layout = _LAYOUTS.get(key)
+        if layout is None:
+            ext = Ext(np.asarray(self._u), np.asarray(self._ud), self._obs)
+            rec, rate = jax.eval_shape(lambda *a: sample(c.law, *a), c.params, c.trajectory, self.limits,
+                                       np.asarray(t), sigma, r, v, w, ext)
+            r_leaves, rec_def = jax.tree.flatten(rec)
+            rate_leaves, rate_def = ([], None) if rate is None else jax.tree.flatten(rate)
+            shapes = [a.shape for a in r_leaves] + [a.shape for a in rate_leaves]
+            sizes = [int(np.prod(sh)) for sh in shapes]
+            ends = np.cumsum(sizes).tolist()
+            layout = _LAYOUTS[key] = dict(rec_def=rec_def, n_rec=len(r_leaves), shapes=shapes, rate_def=rate_def,
+                                          slices=[(e - n, e, sh) for e, n, sh in zip(ends, sizes, shapes)])
+        self._packed = dict(layout, defs=defs, leaves=tuple(jnp.asarray(a) for a in leaves))
         law, obs_def = c.law, defs[3]
 
         def build():
