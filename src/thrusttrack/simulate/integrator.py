@@ -42,7 +42,7 @@ from ..laws.extension import Ext, ExtRate, ThrustHold, advance_held, apply_rate,
 from ..plant import apply_limits, disturbance_at, plant_derivative
 from .spec import RunSpec
 
-__all__ = ["run", "run_jit", "run_folded", "run_folded_jit"]
+__all__ = ["run", "run_jit", "run_folded", "run_folded_jit", "loop_body", "record_dict", "reference_at"]
 
 
 def _plant_rate(plant, J_inv, t, state, thrust, torque):
@@ -54,7 +54,7 @@ def _plant_rate(plant, J_inv, t, state, thrust, torque):
     return ds, (thrust, tau, delta, delta_w)
 
 
-def _reference(traj, t):
+def reference_at(traj, t):
     """The reference at t, materialised once (XLA may not recompute it inside consumers)."""
     return jax.lax.optimization_barrier(traj.reference(t))
 
@@ -87,7 +87,7 @@ def _finish_step(plant, X, Xn, projected=False):
     return jax.tree.map(lambda a, b: jnp.where(ok, a, b), Xn, X), ok
 
 
-def _record_dict(t, X, ref, cmd, diag, applied, traj):
+def record_dict(t, X, ref, cmd, diag, applied, traj):
     """Everything stored at one record time, from the law's evaluation at (t, X). p_d, v_d
     are the path the user asked for (``traj.tracked``: for a governed reference, its desired
     path, not the applied one the law tracks)."""
@@ -100,26 +100,15 @@ def _record_dict(t, X, ref, cmd, diag, applied, traj):
                 p_d=p_d, v_d=v_d, delta=delta, delta_w=delta_w,
                 **({} if ext.obs is None else {"obs": ext.obs}))
 
-# -- the run ------------------------------------------------------------------------
+def loop_body(law_fn, params, traj, plant, J_inv, t0, dt, spec: RunSpec):
+    """The loop's one-step functions for these arguments: (``stage``, ``advance_one``).
 
-def run(law_fn, params, traj, plant, state0: State, ext0: Ext, t0, dt, spec: RunSpec, settle_tol=0.01, acc0=None):
-    """Pure closed-loop run; returns (records, alive, t_fail).
-
-    ``records`` is the dict of series with a leading time axis (n_records + 1) when
-    ``spec.records``, plus the entries ``"summary"`` (the dict of
-    :data:`thrusttrack.summary.SUMMARY_FIELDS`, no time axis) and ``"fold"`` (the
-    accumulator of :func:`thrusttrack.summary.fold` before the final record, to continue
-    in a next run as ``acc0``) when ``spec.summary`` and ``spec.fold_every`` (the summary
-    then folds every step, or sample, recorded or not; with ``spec.records``).
-    ``law_fn`` and ``spec`` are static; everything else may be traced or batched
-    (``settle_tol``, m, only enters the summary).
-    """
-    t0 = jnp.asarray(t0, dtype=jnp.float64)
-    dt = jnp.asarray(dt, dtype=jnp.float64)
-    X0 = (state0, project(ext0, plant.limits))
+    ``stage(t, X, ref)`` is the closed loop's rate at (t, X) (the law once) and what a record
+    keeps of it; ``advance_one(carry, k)`` is one RK4 step k (continuous) or one control
+    sample k (``spec.n_sub`` > 0) of the carry (X, alive, t_fail, ref), returning the new
+    carry and the record terms of (t_k, X_k). :func:`run` scans them; the generated-C loop
+    (:mod:`thrusttrack.simulate.c_loop`) translates the same functions."""
     sampled = spec.n_sub > 0
-    steps_per_record = spec.steps_per_record
-    J_inv = jnp.linalg.inv(plant.body.inertia)
 
     def stage(t, X, ref):
         state, ext = X
@@ -138,7 +127,7 @@ def run(law_fn, params, traj, plant, state0: State, ext0: Ext, t0, dt, spec: Run
         t = t0 + k * dt
         t_h = t + 0.5 * dt
         t_n = t0 + (k + 1) * dt
-        ref_h, ref_n = _reference(traj, t_h), _reference(traj, t_n)
+        ref_h, ref_n = reference_at(traj, t_h), reference_at(traj, t_n)
         k1, (cmd, diag, applied) = stage(t, X, ref0)
         if spec.fold_stages:
             # stages 2–4 in a loop of 3: the law appears once more in the program, not
@@ -166,7 +155,7 @@ def run(law_fn, params, traj, plant, state0: State, ext0: Ext, t0, dt, spec: Run
         """One control period from sample j: the law once, its command held over n_sub steps."""
         X, alive, t_fail, _ = carry
         t = t0 + j * spec.n_sub * dt
-        ref = _reference(traj, t)
+        ref = reference_at(traj, t)
         state, ext = X
         cmd, diag = law_fn(params, state, ext, ref)
         _, applied = _plant_rate(plant, J_inv, t, state, ext.u, cmd.torque)
@@ -193,9 +182,32 @@ def run(law_fn, params, traj, plant, state0: State, ext0: Ext, t0, dt, spec: Run
                                               unroll=spec.unroll)
         return (X1, alive, t_fail, ref), (t, ref, cmd, diag, applied)
 
-    advance_one = sample if sampled else step
+    return stage, (sample if sampled else step)
+
+
+# -- the run ------------------------------------------------------------------------
+
+def run(law_fn, params, traj, plant, state0: State, ext0: Ext, t0, dt, spec: RunSpec, settle_tol=0.01, acc0=None):
+    """Pure closed-loop run; returns (records, alive, t_fail).
+
+    ``records`` is the dict of series with a leading time axis (n_records + 1) when
+    ``spec.records``, plus the entries ``"summary"`` (the dict of
+    :data:`thrusttrack.summary.SUMMARY_FIELDS`, no time axis) and ``"fold"`` (the
+    accumulator of :func:`thrusttrack.summary.fold` before the final record, to continue
+    in a next run as ``acc0``) when ``spec.summary`` and ``spec.fold_every`` (the summary
+    then folds every step, or sample, recorded or not; with ``spec.records``).
+    ``law_fn`` and ``spec`` are static; everything else may be traced or batched
+    (``settle_tol``, m, only enters the summary).
+    """
+    t0 = jnp.asarray(t0, dtype=jnp.float64)
+    dt = jnp.asarray(dt, dtype=jnp.float64)
+    X0 = (state0, project(ext0, plant.limits))
+    steps_per_record = spec.steps_per_record
+    J_inv = jnp.linalg.inv(plant.body.inertia)
+
+    stage, advance_one = loop_body(law_fn, params, traj, plant, J_inv, t0, dt, spec)
     per_record = spec.record_every
-    carry0 = ((X0, jnp.asarray(True), jnp.asarray(jnp.nan, dtype=jnp.float64), _reference(traj, t0)),
+    carry0 = ((X0, jnp.asarray(True), jnp.asarray(jnp.nan, dtype=jnp.float64), reference_at(traj, t0)),
               (acc0 if acc0 is not None else sm.fold_init(jnp, jnp.float64)) if spec.summary else None,
               jnp.zeros((), jnp.int32))
 
@@ -212,7 +224,7 @@ def run(law_fn, params, traj, plant, state0: State, ext0: Ext, t0, dt, spec: Run
             inner = jax.lax.fori_loop(1, per_record, lambda i, c: advance_one(c, k0 + i)[0], inner,
                                       unroll=spec.unroll)
         if spec.summary:
-            acc = sm.fold(acc, _record_dict(t, X, ref, cmd, diag, applied, traj), alive, settle_tol, jnp)
+            acc = sm.fold(acc, record_dict(t, X, ref, cmd, diag, applied, traj), alive, settle_tol, jnp)
         return (inner, acc, r + 1), None
 
     # With series, the record of the interval's first step is packed into one small
@@ -222,7 +234,7 @@ def run(law_fn, params, traj, plant, state0: State, ext0: Ext, t0, dt, spec: Run
     # pool, which cost ~40 µs per record with ~150 operations (docs/benchmarks.md).
     def first_record():
         _, (t, ref, cmd, diag, applied) = advance_one(carry0[0], 0)
-        return _record_dict(t, X0, ref, cmd, diag, applied, traj)
+        return record_dict(t, X0, ref, cmd, diag, applied, traj)
 
     template = jax.eval_shape(first_record)
     leaves_t, rec_td = jax.tree.flatten(template)
@@ -244,7 +256,7 @@ def run(law_fn, params, traj, plant, state0: State, ext0: Ext, t0, dt, spec: Run
             inner, acc, packed = c
             X, alive = inner[0], inner[1]
             inner, (t, ref, cmd, diag, applied) = advance_one(inner, k0 + i)
-            rec = _record_dict(t, X, ref, cmd, diag, applied, traj)
+            rec = record_dict(t, X, ref, cmd, diag, applied, traj)
             first = i == 0
             if spec.summary:
                 acc = sm.fold(acc, rec, alive & (first | spec.fold_every), settle_tol, jnp)
@@ -258,9 +270,9 @@ def run(law_fn, params, traj, plant, state0: State, ext0: Ext, t0, dt, spec: Run
     ((Xf, alive, t_fail, _), acc, _), recs = jax.lax.scan(block_records if spec.records else block_summary, carry0,
                                                           None, length=spec.n_records, unroll=outer_unroll)
     t_end = t0 + spec.n_records * steps_per_record * dt
-    ref_end = _reference(traj, t_end)
+    ref_end = reference_at(traj, t_end)
     _, (cmd, diag, applied) = stage(t_end, Xf, ref_end)
-    last = _record_dict(t_end, Xf, ref_end, cmd, diag, applied, traj)
+    last = record_dict(t_end, Xf, ref_end, cmd, diag, applied, traj)
     out = {}
     if spec.records:
         out = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]], axis=0), unpack(recs), last)
