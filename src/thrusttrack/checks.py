@@ -19,12 +19,14 @@ STEP_ACCURACY = 0.5
 def check_reference(trajectory, t0: float, t_final: float, field: str = "trajectory") -> None:
     """The reference must give finite (5, 3) derivatives and a finite (3, 3) heading."""
     for t in (t0, 0.5 * (t0 + t_final), t_final):
-        try:
-            ref = trajectory.reference(t)
-        except ParameterError:
-            raise
-        except Exception as exc:  # a user function failing under JAX
-            raise ParameterError(field, f"reference(t={t:g}) failed: {type(exc).__name__}: {exc}") from None
+        ref = _compiled_reference(trajectory, t)
+        if ref is None:   # evaluated op by op: the reference's own error, if any
+            try:
+                ref = trajectory.reference(t)
+            except ParameterError:
+                raise
+            except Exception as exc:  # a user function failing under JAX
+                raise ParameterError(field, f"reference(t={t:g}) failed: {type(exc).__name__}: {exc}") from None
         p, h = np.asarray(ref.p), np.asarray(ref.h)
         if p.shape != (5, 3):
             raise ParameterError(field, f"must give p_d and 4 derivatives, shape (5, 3); gave {p.shape} at t = {t:g}")
@@ -35,6 +37,25 @@ def check_reference(trajectory, t0: float, t_final: float, field: str = "traject
             raise ParameterError(field, f"p_d's derivative of order {bad} is not finite at t = {t:g} (needs 4 finite derivatives)")
         if not np.all(np.isfinite(h)):
             raise ParameterError(field, f"the heading reference is not finite at t = {t:g}")
+
+
+_REFERENCE_JIT: list = []
+
+
+def _compiled_reference(trajectory, t):
+    """trajectory.reference(t) by one compiled call (compiled once per trajectory structure;
+    op by op it is ~100 JAX dispatches), or None if that fails (the caller then evaluates it
+    op by op for the error it gives)."""
+    import jax   # not at import: the command line's quick commands do not load JAX
+
+    if not _REFERENCE_JIT:
+        _REFERENCE_JIT.append(jax.jit(lambda tr, s: tr.reference(s)))
+    try:
+        return _REFERENCE_JIT[0](trajectory, float(t))
+    except ParameterError:
+        raise
+    except Exception:
+        return None
 
 
 def error_dynamics_matrix(params) -> np.ndarray:

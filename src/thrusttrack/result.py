@@ -31,6 +31,7 @@ class SimResult:
     d_hat, dw_hat (N, 3) the observer's estimates of them (None without an observer).
     status : Status; t_fail : time of the failure, s (nan if none): NONFINITE, the step
     that failed; THRUST_REVERSED, the first record with u < 0.
+    backend : "jax" or "c", what ran the loop (``simulate(backend=...)``).
     """
 
     t: np.ndarray
@@ -64,6 +65,7 @@ class SimResult:
     d_hat: np.ndarray | None = None
     dw_hat: np.ndarray | None = None
     loop_summary: dict | None = None   # the summary folded over every step when records skip steps
+    backend: str = "jax"               # what ran the loop: "jax" (XLA) or "c" (the generated C)
 
     # -- construction --------------------------------------------------------
     @classmethod
@@ -165,6 +167,7 @@ class SimResult:
             "run_time_s": self.run_time,
             "dt_s": self.dt,
             "control_rate_hz": self.control_rate,
+            "backend": self.backend,
         }
 
     # -- export --------------------------------------------------------------

@@ -15,8 +15,9 @@ __all__ = ["CTypes", "literal", "expr", "statement"]
 
 
 class CTypes:
-    def __init__(self, precision: str):
+    def __init__(self, precision: str, nan_minmax: bool = False):
         self.precision = precision
+        self.nan_minmax = nan_minmax   # max/min propagate NaN as XLA's do (off: finite inputs, checked)
         self.f32 = precision == "float32"
         self.T = "float" if self.f32 else "double"
         self.np = np.float32 if self.f32 else np.float64
@@ -69,7 +70,7 @@ _FN1 = {"abs": "fabs", "sqrt": "sqrt", "sin": "sin", "cos": "cos", "tan": "tan",
         "acos": "acos", "atan": "atan", "sinh": "sinh", "cosh": "cosh", "tanh": "tanh", "exp": "exp",
         "log": "log", "log1p": "log1p", "expm1": "expm1", "floor": "floor", "ceil": "ceil",
         "cbrt": "cbrt", "exp2": "exp2", "round": "round", "erf": "erf", "asinh": "asinh",
-        "acosh": "acosh", "atanh": "atanh"}
+        "acosh": "acosh", "atanh": "atanh", "lgamma": "lgamma"}
 _FN2 = {"atan2": "atan2", "pow": "pow", "rem": "fmod"}
 
 
@@ -86,6 +87,10 @@ def expr(ct: CTypes, st) -> str:
             return f"{ct.fn(_FN2[op])}({a[0]}, {a[1]})"
         if op == "rem":
             return f"{a[0]} % {a[1]}"
+    if op in ("max", "min") and st.kind == "f" and ct.nan_minmax:
+        # XLA's max/min propagate a NaN operand (a closed loop can meet one)
+        cmp = ">" if op == "max" else "<"
+        return f"({a[0]} {cmp} {a[1]} || {a[0]} != {a[0]}) ? {a[0]} : {a[1]}"
     if op == "max":   # the inputs are finite (checked on entry); no libm call on the MCU
         return f"{a[0]} > {a[1]} ? {a[0]} : {a[1]}"
     if op == "min":

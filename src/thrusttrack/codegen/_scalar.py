@@ -18,6 +18,7 @@ written at the run-time offset and read element by element (``array_dus`` / ``ar
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 
 import numpy as np
@@ -88,7 +89,7 @@ _UNARY = {"neg": np.negative, "abs": np.abs, "sqrt": np.sqrt, "sin": np.sin, "co
           "rsqrt": lambda x: 1 / np.sqrt(x), "sign": np.sign, "not": np.logical_not,
           "is_finite": np.isfinite, "logistic": lambda x: 1 / (1 + np.exp(-x)), "square": np.square,
           "exp2": np.exp2, "round": np.round, "erf": None, "asinh": np.arcsinh, "acosh": np.arccosh,
-          "atanh": np.arctanh}
+          "atanh": np.arctanh, "lgamma": np.vectorize(math.lgamma, otypes=[float])}
 _IDENTITY = {"copy", "copy_p", "optimization_barrier", "stop_gradient", "reduce_precision"}
 
 

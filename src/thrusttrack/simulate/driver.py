@@ -10,7 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import summary as sm
-from ..body import State, validate_state
+from ..backend import Backend, c_compiler_available, coerce_backend, warn_fallback
+from ..body import State, check_state
 from ..checks import check_reference, check_step
 from ..compile_cache import PROGRAMS
 from ..errors import ParameterError
@@ -49,7 +50,7 @@ def default_plant(controller, disturbance=None, limits=None) -> Plant:
 
 def simulate(controller, state0, *, t_final, dt, t0=0.0, ext0=None, plant: Plant | None = None,
              disturbance=None, limits=None, control_rate=None, record_every: int | None = None,
-             progress=None, fold_stages: bool = False) -> SimResult:
+             progress=None, fold_stages: bool = False, backend=Backend.AUTO) -> SimResult:
     """Simulate the closed loop of ``controller`` and a plant.
 
     Parameters
@@ -72,6 +73,13 @@ def simulate(controller, state0, *, t_final, dt, t0=0.0, ext0=None, plant: Plant
     fold_stages : compile RK4's stages 2–4 as a loop (the law is compiled twice instead
         of five times: about half the compile time, ~20 % more run time per step;
         docs/benchmarks.md). Use it when the first result matters more than throughput.
+        (XLA only: the generated C always has the four stages written out.)
+    backend : :class:`thrusttrack.Backend`. ``AUTO`` (default): the loop as generated C
+        (float64, docs/codegen.md "The closed loop in C") when a C compiler is found and
+        the run's program translates, else XLA with a :class:`thrusttrack.BackendWarning`
+        saying why; ``JAX``: XLA; ``C``: the generated C, a ParameterError naming
+        ``backend`` if it cannot be built. The two agree to rounding
+        (tests/test_simulate_c.py); ``SimResult.backend`` says which ran.
 
     Returns
     -------
@@ -86,7 +94,7 @@ def simulate(controller, state0, *, t_final, dt, t0=0.0, ext0=None, plant: Plant
     spec = spec._replace(summary=skip, fold_every=skip)
     dt = float(dt)
     check_run_size(spec, t0, t_final, dt)  # records that cannot fit in memory: refused before compiling
-    state0 = validate_state(state0, "state0")
+    state0 = check_state(state0, "state0")   # NumPy; the JAX loop gets JAX arrays (validate_state)
     check_reference(controller.trajectory, float(t0), float(t_final))
     check_step(controller.params, dt, control_rate)
     if plant is None:
@@ -98,6 +106,14 @@ def simulate(controller, state0, *, t_final, dt, t0=0.0, ext0=None, plant: Plant
     else:  # a pair: the observer starts with d̂ = 0
         obs0 = None if getattr(controller.params, "observer", None) is None else controller.initial_ext(t0, state0).obs
         ext0 = coerce_ext(ext0, controller.params, field="ext0", obs0=obs0)
+    backend = coerce_backend(backend)
+    if backend is Backend.C_FLOAT32:
+        raise ParameterError("backend", "simulate computes in float64: Backend.AUTO, Backend.JAX or Backend.C", backend)
+    if backend is not Backend.JAX:
+        ran = _simulate_c(controller, plant, state0, ext0, float(t0), dt, spec, progress, backend)
+        if ran is not None:
+            return _result(controller.params, plant, spec, float(t0), dt, control_rate, skip, *ran, backend="c")
+    state0 = State(*(jnp.asarray(x) for x in state0))
     n_chunks = spec.n_chunks() if progress is not None else 1
     cspec = spec._replace(n_records=spec.n_records // n_chunks)
     per_chunk = cspec.n_records * spec.record_every * (spec.n_sub if spec.n_sub else 1) * dt
@@ -130,12 +146,20 @@ def simulate(controller, state0, *, t_final, dt, t0=0.0, ext0=None, plant: Plant
         obs = jax.tree.map(lambda a: a[-1], recs["obs"]) if "obs" in recs else None
         X = (State(recs["p"][-1], recs["v"][-1], recs["R"][-1], recs["w"][-1]), Ext(recs["u"][-1], recs["u_dot"][-1], obs))
     recs = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a], axis=0), *parts)
+    acc = jax.tree.map(np.asarray, acc) if skip else None
+    return _result(params, plant, spec, float(t0), dt, control_rate, skip, recs, alive, t_fail, acc,
+                   compile_time, run_time, backend="jax")
+
+
+def _result(params, plant, spec, t0, dt, control_rate, skip, recs, alive, t_fail, acc, compile_time, run_time,
+            backend):
+    """The SimResult of a run's records (host arrays; the loop's accumulator when ``skip``)."""
     if "obs" in recs and getattr(params, "observer", None) is not None:
         recs["d_hat"], recs["dw_hat"] = observer_estimates(params, recs)
     loop_summary = None
     if skip:   # the last record closes the fold, on the host; times from the run's t0
         last = {k: np.asarray(v)[-1] for k, v in recs.items() if k not in ("obs", "d_hat", "dw_hat")}
-        acc = sm.fold(jax.tree.map(np.asarray, acc), last, alive, SETTLE_TOL, np)
+        acc = sm.fold(acc, last, alive, SETTLE_TOL, np)
         unit = (spec.n_sub if spec.n_sub else 1) * dt
         loop_summary = dict(sm.fold_finish(acc, float(t0), unit, np), settle_tol_m=SETTLE_TOL,
                             u_min=float(acc["u_min"]), steps=int(acc["n"]),
@@ -143,8 +167,61 @@ def simulate(controller, state0, *, t_final, dt, t0=0.0, ext0=None, plant: Plant
                             if int(acc["first_reversed"]) >= 0 else float("nan"))
     return SimResult.from_records(recs, alive=alive, t_fail=t_fail, plant=plant,
                                   compile_time=compile_time, run_time=run_time,
-                                  dt=dt, control_rate=control_rate, loop_summary=loop_summary,
+                                  dt=dt, control_rate=control_rate, loop_summary=loop_summary, backend=backend,
                                   meta={"thrust_axis": np.asarray(plant.body.thrust_axis).tolist()})
+
+
+_CC_FOUND: list = []   # a compiler was found once in this process
+
+
+def _simulate_c(controller, plant, state0, ext0, t0, dt, spec, progress, backend):
+    """The run as generated C (:mod:`.c_loop`): (recs, alive, t_fail, acc, compile_time,
+    run_time), or None after a BackendWarning when AUTO cannot build it (Backend.C: a
+    ParameterError naming ``backend``)."""
+    from . import c_loop   # the generator is imported when a run first uses it
+
+    def cannot(reason):
+        if backend is Backend.C:
+            raise ParameterError("backend", f"Backend.C cannot run this simulation: {reason}", backend)
+        warn_fallback("simulate", reason)
+        return None
+
+    if not _CC_FOUND and not c_compiler_available():
+        return cannot("no C compiler was found ($CC, else cc)")
+    _CC_FOUND.append(True)
+    P = jax.tree.map(np.asarray, (controller.params, controller.trajectory, plant,
+                                  np.linalg.inv(np.asarray(plant.body.inertia, dtype=np.float64)), t0, dt, SETTLE_TOL))
+    state0, ext0 = jax.tree.map(np.asarray, (state0, ext0))
+    tic = time.perf_counter()
+    try:
+        loop = c_loop.loop_for(controller.law, P, state0, ext0, spec)
+    except c_loop.CLoopUnsupported as exc:
+        return cannot(f"the run's program has no C translation ({exc})")
+    except RuntimeError as exc:   # the compiler failed
+        return cannot(f"the generated C did not compile ({str(exc).splitlines()[0]})")
+    compile_time = time.perf_counter() - tic
+    tic = time.perf_counter()
+    prm = loop.params(P)
+    carry = loop.start(prm, state0, ext0)
+    per, n_rec = spec.record_every, spec.n_records
+    rows = np.empty((n_rec + 1, loop.nrec))
+    step = n_rec // spec.n_chunks() if progress is not None else max(1, c_loop.CHUNK_STEPS // per)
+    r, alive = 0, True
+    while r < n_rec:
+        n = min(step, n_rec - r)
+        done = loop.advance(prm, carry, r * per, n * per, per, rows[r:])
+        if done < n * per:   # the state went non-finite in this chunk: its records end there
+            alive, rows = False, rows[:r + -(-done // per)]
+            break
+        r += n
+        if progress is not None:
+            progress(r / n_rec)
+    if alive:   # the record at t_end, from the final state (the step itself is not kept)
+        loop.advance(prm, (carry[0].copy(), carry[1].copy()), n_rec * per, 1, 1, rows[n_rec:])
+    (_, alive_c, t_fail, _), acc = loop.carry_tree(carry)
+    recs = loop.records(rows)
+    run_time = time.perf_counter() - tic
+    return recs, bool(alive_c), float(t_fail), acc, compile_time, run_time
 
 
 def observer_estimates(params, recs):

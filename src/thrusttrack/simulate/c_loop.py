@@ -1,0 +1,394 @@
+"""The closed loop as generated C: ``simulate``'s loop run by one C call per chunk.
+
+One concept: the C form of :func:`thrusttrack.simulate.integrator.run`'s loop.
+
+The C is printed from the jaxpr of the loop's own JAX functions (the codegen walker,
+:mod:`thrusttrack.codegen.program`), so the mathematics is written once:
+
+* ``unit``: one step (continuous: RK4 with its four law evaluations) or one control
+  sample (sampled: the law once and its n_sub plant substeps), from
+  :func:`~thrusttrack.simulate.integrator.loop_body`, with the record of the step's
+  start (:func:`~thrusttrack.simulate.integrator.record_dict`, packed as the JAX loop
+  packs it) and, for simulate's default records, the summary fold
+  (:func:`thrusttrack.summary.fold`) of that record;
+* ``init``: the carry at t0 (the thrust state projected, the reference at t0, the empty
+  fold), as :func:`~thrusttrack.simulate.integrator.run` builds it.
+
+A short hand-written C driver loops ``unit`` over the steps of a chunk, writes the packed
+record every ``per_record`` steps into the caller's buffer and stops after the step whose
+state went non-finite (``alive`` false), as the JAX loop's records are cut there.
+
+Every number (the law's parameters, the trajectory's, the plant's, J⁻¹, t0, dt, the
+settle tolerance) is an input of the C functions; the structure is fixed. Programs are
+cached in the process by the arguments' structure (as ``jax.jit`` caches), and on disk
+(the shared library) by the hash of the jaxpr's text and constants, the generator's own
+source files and the compiler: whatever changes the C changes one of these.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import hashlib
+import os
+import re
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import summary as sm
+from ..codegen.build import cache_folder, compile_shared, compiler
+from ..codegen.program import GENERATOR_FILES, CTypes, Sym, UnsupportedPrimitive, arg, scalarize, statement
+from ..laws.extension import project
+from .integrator import loop_body, record_dict, reference_at
+from .spec import RunSpec
+
+__all__ = ["CLoop", "loop_for", "CLoopUnsupported", "GEN_VERSION"]
+
+GEN_VERSION = 1
+NAME = "tt_loop"
+CHUNK_STEPS = 1 << 16   # steps (samples) per C call at most: Ctrl-C and progress between calls
+
+
+class CLoopUnsupported(Exception):
+    """The run's program has no C translation (``reason`` says why)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class _Leaf:
+    kind: str        # 'f' (double array) or 'i' (int array: integers and bools)
+    offset: int
+    shape: tuple
+    dtype: object
+
+
+def _layout(leaves):
+    """(layout per leaf, number of doubles, number of ints) of flat leaves (avals or arrays)."""
+    out, nf, ni = [], 0, 0
+    for lf in leaves:
+        dt = np.dtype(lf.dtype) if hasattr(lf, "dtype") else np.result_type(lf)
+        shape = tuple(np.shape(lf))
+        size = int(np.prod(shape, dtype=int))
+        if np.issubdtype(dt, np.floating):
+            out.append(_Leaf("f", nf, shape, dt))
+            nf += size
+        elif dt == np.bool_ or np.issubdtype(dt, np.integer):
+            out.append(_Leaf("i", ni, shape, dt))
+            ni += size
+        else:
+            raise CLoopUnsupported(f"a leaf of dtype {dt}")
+    return out, nf, ni
+
+
+def _kind(dtype):
+    dt = np.dtype(dtype)
+    return "f" if np.issubdtype(dt, np.floating) else ("b" if dt == np.bool_ else "i")
+
+
+def _syms(layout, fname, iname):
+    arrs = []
+    for lf in layout:
+        a = np.empty(lf.shape, dtype=object)
+        flat = a.reshape(-1)
+        base = fname if lf.kind == "f" else iname
+        for j in range(flat.size):
+            flat[j] = Sym(f"{base}[{lf.offset + j}]", _kind(lf.dtype))
+        arrs.append(a)
+    return arrs
+
+
+def _pack(layout, leaves, nf, ni):
+    f, i = np.zeros(max(nf, 1)), np.zeros(max(ni, 1), dtype=np.intc)
+    for lf, x in zip(layout, leaves):
+        x = np.ravel(np.asarray(x))
+        (f if lf.kind == "f" else i)[lf.offset:lf.offset + x.size] = x
+    return f, i
+
+
+def _unpack(layout, f, i):
+    out = []
+    for lf in layout:
+        size = int(np.prod(lf.shape, dtype=int))
+        src = f if lf.kind == "f" else i
+        out.append(src[lf.offset:lf.offset + size].reshape(lf.shape).astype(lf.dtype))
+    return out
+
+
+def _jaxpr_key(closed) -> str:
+    """The text of a closed jaxpr and its constants (function addresses removed)."""
+    h = hashlib.sha256(re.sub(r" at 0x[0-9a-f]+", "", str(closed)).encode())
+    for c in closed.consts:
+        c = np.asarray(c)
+        h.update(repr((c.dtype.str, c.shape)).encode() + c.tobytes())
+    return h.hexdigest()
+
+
+def _generator_digest() -> str:
+    h = hashlib.sha256(str(GEN_VERSION).encode())
+    for path in GENERATOR_FILES + (__file__,):
+        with open(path, "rb") as fh:
+            h.update(fh.read())
+    return h.hexdigest()
+
+
+_GEN_DIGEST: list = []
+
+
+# -- the JAX functions that are translated -------------------------------------------
+
+def _unit_fn(law_fn, spec):
+    summary = spec.summary
+
+    def unit(P, carry, k):
+        params, traj, plant, J_inv, t0, dt, settle_tol = P
+        _, advance_one = loop_body(law_fn, params, traj, plant, J_inv, t0, dt, spec)
+        inner, acc = carry
+        X, alive = inner[0], inner[1]
+        inner, (t, ref, cmd, diag, applied) = advance_one(inner, k)
+        rec = record_dict(t, X, ref, cmd, diag, applied, traj)
+        if summary:   # simulate's default: every step folded, as RunSpec(fold_every=True)
+            acc = sm.fold(acc, rec, alive, settle_tol, jnp)
+        packed = jnp.concatenate([jnp.ravel(x).astype(jnp.float64) for x in jax.tree.leaves(rec)])
+        return (inner, acc), packed
+
+    return unit
+
+
+def _init_fn(summary):
+    def init(P, state0, ext0):
+        params, traj, plant, J_inv, t0, dt, settle_tol = P
+        t0 = jnp.asarray(t0, dtype=jnp.float64)
+        X0 = (state0, project(ext0, plant.limits))
+        inner = (X0, jnp.asarray(True), jnp.asarray(jnp.nan, dtype=jnp.float64), reference_at(traj, t0))
+        return inner, (sm.fold_init(jnp, jnp.float64) if summary else None)
+
+    return init
+
+
+# -- C text --------------------------------------------------------------------------
+
+def _body(ct, closed, in_syms, out_targets):
+    prog = scalarize(closed, in_syms)
+    if len(prog.outputs) != len(out_targets):
+        raise AssertionError("output layout mismatch")
+    lines = []
+    for st in prog.stmts:
+        lines.extend(statement(ct, st))
+    for target, val in zip(out_targets, prog.outputs):
+        lines.append(f"{target} = {arg(ct, val)};")
+    return lines
+
+
+def _targets(layout, fname, iname):
+    out = []
+    for lf in layout:
+        base = fname if lf.kind == "f" else iname
+        out.extend(f"{base}[{lf.offset + j}]" for j in range(int(np.prod(lf.shape, dtype=int))))
+    return out
+
+
+def _c_source(unit_lines, init_lines, ncf, nci, nrec, alive_at) -> str:
+    ind = lambda lines: "\n".join("    " + ln for ln in lines)  # noqa: E731
+    return f"""/* {NAME}: simulate's closed loop, generated by thrusttrack.simulate.c_loop. Do not edit. */
+#include <math.h>
+#include <string.h>
+
+#define NCF {max(ncf, 1)}
+#define NCI {max(nci, 1)}
+#define NREC {nrec}
+
+/* one step (or control sample) k: carry (CF, CI) -> (NF, NI); R: the record of its start */
+static void unit(const double *P, const int *PI, const double *CF, const int *CI, int k,
+                 double *NF, int *NI, double *R)
+{{
+    (void)P; (void)PI; (void)CF; (void)CI; (void)k;
+{ind(unit_lines)}
+}}
+
+/* the carry at t0 from the initial state S */
+int {NAME}_init(const double *P, const int *PI, const double *S, const int *SI, double *NF, int *NI)
+{{
+    (void)P; (void)PI; (void)S; (void)SI;
+{ind(init_lines)}
+    return 0;
+}}
+
+/* steps k0 .. k0+n-1 from the carry (CF, CI), updated in place; the record of every
+   step j with j % per_record == 0 goes to rec + (j / per_record) * NREC. Returns the
+   steps done: n, or fewer when a step went non-finite (alive false after it). */
+int {NAME}_run(const double *P, const int *PI, double *CF, int *CI, int k0, int n, int per_record, double *rec)
+{{
+    double fa[NCF], fb[NCF], scratch[NREC];
+    int ia[NCI], ib[NCI];
+    double *cf = fa, *nf = fb, *tf;
+    int *ci = ia, *ni = ib, *ti;
+    int done = 0;
+    memcpy(fa, CF, sizeof fa);
+    memcpy(ia, CI, sizeof ia);
+    for (int j = 0; j < n; ++j) {{
+        double *r = (j % per_record == 0) ? rec + (long)(j / per_record) * NREC : scratch;
+        unit(P, PI, cf, ci, k0 + j, nf, ni, r);
+        tf = cf; cf = nf; nf = tf;
+        ti = ci; ci = ni; ni = ti;
+        done = j + 1;
+        if (!ci[{alive_at}]) break;
+    }}
+    memcpy(CF, cf, sizeof fa);
+    memcpy(CI, ci, sizeof ia);
+    return done;
+}}
+"""
+
+
+@dataclasses.dataclass(frozen=True)
+class _Source:
+    """What :func:`thrusttrack.codegen.build.compile_shared` compiles."""
+
+    name: str
+    header: str
+    source: str
+
+    def write(self, folder):
+        with open(os.path.join(folder, f"{self.name}.c"), "w", encoding="utf-8", newline="\n") as fh:
+            fh.write(self.source)
+        with open(os.path.join(folder, f"{self.name}.h"), "w", encoding="utf-8", newline="\n") as fh:
+            fh.write(self.header)
+
+
+# -- the built loop -------------------------------------------------------------------
+
+class CLoop:
+    """One compiled C loop for a structure of (params, trajectory, plant) and a spec's
+    mode (continuous or n_sub, summary folded or not). ``build_time``: seconds spent
+    tracing, generating and compiling (0 when it came from the disk cache: then
+    ``load_time`` is the trace and the load)."""
+
+    def __init__(self, law_fn, P, state0, ext0, spec, cc=None):
+        tic = time.perf_counter()
+        unit = _unit_fn(law_fn, spec)
+        init = _init_fn(spec.summary)
+        carry0 = jax.eval_shape(init, P, state0, ext0)
+        k = jnp.zeros((), jnp.int32)
+        closed_u = jax.make_jaxpr(unit)(P, carry0, k)
+        closed_i = jax.make_jaxpr(init)(P, state0, ext0)
+        (carry1, packed) = jax.eval_shape(unit, P, carry0, k)
+        if jax.tree.structure(carry1) != jax.tree.structure(carry0):
+            raise AssertionError("the step changes the carry's structure")
+        self.p_def = jax.tree.structure(P)
+        self.p_layout, self.npf, self.npi = _layout(jax.tree.leaves(P))
+        self.c_def = jax.tree.structure(carry0)
+        self.c_layout, self.ncf, self.nci = _layout(jax.tree.leaves(carry0))
+        self.s_layout, self.nsf, self.nsi = _layout(jax.tree.leaves((state0, ext0)))
+        self.nrec = int(packed.shape[0])
+        X_leaves = len(jax.tree.leaves(carry0[0][0]))
+        alive = self.c_layout[X_leaves]
+        if alive.kind != "i" or np.dtype(alive.dtype) != np.bool_:
+            raise AssertionError("alive is not where the carry's layout puts it")
+        self.alive_at = alive.offset
+        self.rec_template = self._record_template(law_fn, P, carry0, spec)
+        if not _GEN_DIGEST:
+            _GEN_DIGEST.append(_generator_digest())
+        cc = compiler(cc)
+        key = hashlib.sha256("\0".join([_jaxpr_key(closed_u), _jaxpr_key(closed_i), _GEN_DIGEST[0], cc]).encode()).hexdigest()[:32]
+        index = os.path.join(cache_folder(), f"{NAME}-{key}.lib")
+        lib = None
+        if os.path.exists(index):
+            with open(index, encoding="utf-8") as fh:
+                path = fh.read().strip()
+            lib = path if os.path.exists(path) else None
+        self.build_time = 0.0
+        if lib is None:
+            ct = CTypes("float64", nan_minmax=True)
+            p_syms = _syms(self.p_layout, "P", "PI")
+            unit_lines = _body(ct, closed_u, p_syms + _syms(self.c_layout, "CF", "CI") + [np.asarray(Sym("k", "i"))],
+                               _targets(self.c_layout, "NF", "NI") + [f"R[{j}]" for j in range(self.nrec)])
+            init_lines = _body(ct, closed_i, p_syms + _syms(self.s_layout, "S", "SI"), _targets(self.c_layout, "NF", "NI"))
+            src = _c_source(unit_lines, init_lines, self.ncf, self.nci, self.nrec, self.alive_at)
+            lib = compile_shared(_Source(NAME, "", src), cc=cc)
+            tmp = f"{index}.{os.getpid()}.tmp"
+            with open(tmp, "w", encoding="utf-8") as fh:
+                fh.write(lib)
+            os.replace(tmp, index)
+            self.build_time = time.perf_counter() - tic
+        self.load_time = time.perf_counter() - tic
+        self.path = lib
+        self.lib = ctypes.CDLL(lib)
+        vp = ctypes.c_void_p
+        self._init = self.lib[f"{NAME}_init"]
+        self._init.argtypes, self._init.restype = [vp] * 6, ctypes.c_int
+        self._run = self.lib[f"{NAME}_run"]
+        self._run.argtypes = [vp, vp, vp, vp, ctypes.c_int, ctypes.c_int, ctypes.c_int, vp]
+        self._run.restype = ctypes.c_int
+
+    @staticmethod
+    def _record_template(law_fn, P, carry0, spec):
+        def first(P, carry):
+            params, traj, plant, J_inv, t0, dt, _ = P
+            inner = carry[0]
+            _, adv = loop_body(law_fn, params, traj, plant, J_inv, t0, dt, spec)
+            _, (t, ref, cmd, diag, applied) = adv(inner, jnp.zeros((), jnp.int32))
+            return record_dict(t, inner[0], ref, cmd, diag, applied, traj)
+
+        tmpl = jax.eval_shape(first, P, carry0)
+        leaves, td = jax.tree.flatten(tmpl)
+        return td, [(tuple(lf.shape), np.dtype(lf.dtype)) for lf in leaves]
+
+    # -- calls ---------------------------------------------------------------------
+
+    def params(self, P):
+        """The parameter arrays (P, PI) of these numbers (same structure as built)."""
+        return _pack(self.p_layout, jax.tree.leaves(P), self.npf, self.npi)
+
+    def start(self, prm, state0, ext0):
+        """The carry (CF, CI) at t0."""
+        sf, si = _pack(self.s_layout, jax.tree.leaves((state0, ext0)), self.nsf, self.nsi)
+        cf, ci = np.zeros(max(self.ncf, 1)), np.zeros(max(self.nci, 1), dtype=np.intc)
+        self._init(prm[0].ctypes.data, prm[1].ctypes.data, sf.ctypes.data, si.ctypes.data, cf.ctypes.data, ci.ctypes.data)
+        return cf, ci
+
+    def advance(self, prm, carry, k0, n, per_record, rec):
+        """Steps k0 .. k0+n−1 in place on ``carry``; records into ``rec`` (rows of NREC).
+        Returns the steps done (fewer than n when the state went non-finite)."""
+        cf, ci = carry
+        if rec.shape[-1] != self.nrec or rec.shape[0] < -(-n // per_record) or not rec.flags.c_contiguous:
+            raise AssertionError("record buffer too small")
+        return self._run(prm[0].ctypes.data, prm[1].ctypes.data, cf.ctypes.data, ci.ctypes.data,
+                         int(k0), int(n), int(per_record), rec.ctypes.data)
+
+    def alive(self, carry) -> bool:
+        return bool(carry[1][self.alive_at])
+
+    def carry_tree(self, carry):
+        """The carry as its pytree ((X, alive, t_fail, ref), acc) of numpy arrays."""
+        return jax.tree.unflatten(self.c_def, _unpack(self.c_layout, *carry))
+
+    def records(self, rows: np.ndarray) -> dict:
+        """The record dict (leading axis: rows) of packed records (N, NREC), split as the JAX loop's."""
+        td, leaves = self.rec_template
+        out, k = [], 0
+        for shape, dt in leaves:
+            size = int(np.prod(shape, dtype=int))
+            out.append(rows[:, k:k + size].reshape((rows.shape[0],) + shape).astype(dt))
+            k += size
+        return jax.tree.unflatten(td, out)
+
+
+_LOOPS: dict = {}
+
+
+def loop_for(law_fn, P, state0, ext0, spec, cc=None) -> CLoop:
+    """The CLoop of this structure (built once per process; raises CLoopUnsupported with
+    the reason when the program has no C translation)."""
+    spec = RunSpec(n_records=1, record_every=1, n_sub=spec.n_sub, summary=spec.summary)  # what the C depends on
+    leaves, td = jax.tree.flatten((P, state0, ext0))
+    key = (law_fn, td, tuple((np.shape(x), np.result_type(x).str) for x in leaves), spec.n_sub, spec.summary, cc)
+    loop = _LOOPS.get(key)
+    if loop is None:
+        try:
+            loop = CLoop(law_fn, P, state0, ext0, spec, cc=cc)
+        except UnsupportedPrimitive as exc:
+            raise CLoopUnsupported(str(exc)) from None
+        _LOOPS[key] = loop
+    return loop
