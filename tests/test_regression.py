@@ -23,6 +23,8 @@ import os
 import numpy as np
 import pytest
 
+from thrusttrack import Backend
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 _spec = importlib.util.spec_from_file_location("record_regression", os.path.join(HERE, "data", "record_regression.py"))
 rec = importlib.util.module_from_spec(_spec)
@@ -43,10 +45,16 @@ def _close(name, new, old, scale):
     assert err <= RTOL * scale, f"{name}: differs by {err:.3g} (scale {scale:.3g}, allowed {RTOL * scale:.3g})"
 
 
+@pytest.mark.parametrize("backend", [Backend.JAX, Backend.C])
 @pytest.mark.parametrize("name", list(rec.RUNS))
-def test_closed_loop_unchanged(name):
+def test_closed_loop_unchanged(name, backend):
+    """XLA (what was recorded) and the generated C (simulate's default): the C prints the
+    same jaxpr, so it differs from XLA as a reordered sum does, by the C library's and
+    XLA's last bits (sin, cos, sqrt ...) per operation, within the same RTOL."""
     old = BEFORE[name]
-    new = rec.snapshot(rec.run_case(name))
+    res = rec.run_case(name, backend)
+    assert res.backend == backend.value
+    new = rec.snapshot(res)
     assert new["n_records"] == old["n_records"]
     assert new["t"] == old["t"]
     for f in rec.STATE_FIELDS:
@@ -61,6 +69,12 @@ def test_closed_loop_unchanged(name):
             _close(f"{name}.summary.{k}", a, b, err_scale)
         elif k == "V_max_rise":  # a rise of V is judged against V's size
             _close(f"{name}.summary.{k}", a, b, s_old["V_initial"])
+        elif k == "final_heading_error_rad" and backend is Backend.C:
+            # In robust-readme the heading error starts at exactly 0 and nothing excites
+            # yaw: its ~2e-12 rad is made of rounding alone, so against its own size it is a
+            # bit-identity check (XLA's path above keeps it). Another rounding (the C
+            # library's) is judged on an angle's scale, 1 rad (measured: 3e-17 rad apart).
+            _close(f"{name}.summary.{k}", a, b, 1.0)
         else:
             scale = float(np.max(np.abs(np.asarray(b, dtype=float)))) if not (isinstance(b, float) and math.isnan(b)) else 1.0
             _close(f"{name}.summary.{k}", a, b, scale or 1.0)

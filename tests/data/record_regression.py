@@ -42,7 +42,7 @@ SUMMARY_FIELDS = ("status", "t_final", "final_position_error_m", "rms_position_e
                   "final_heading_error_rad")
 
 
-def _robust():
+def _robust(backend=None):
     """README's library example (redesign + heading + QuadraticDrag + a constant
     disturbance), 2 s instead of 20 s."""
     import thrusttrack as tt
@@ -55,17 +55,18 @@ def _robust():
                            heading=tt.Heading(kphi=2.0, ks=2.0))
     s0 = tt.State(p=np.array([1.5, 0, 1]), v=np.zeros(3), R=np.eye(3), w=np.zeros(3))
     return tt.simulate(ctrl, s0, t_final=2.0, dt=1e-3, record_every=10,
-                       disturbance=tt.disturbances.Constant([0.2, 0, 0]))
+                       disturbance=tt.disturbances.Constant([0.2, 0, 0]), **({} if backend is None else {"backend": backend}))
 
 
-def run_case(name):
-    """The SimResult of run ``name`` (as the CLI runs a scenario: ``Scenario.simulate``)."""
+def run_case(name, backend=None):
+    """The SimResult of run ``name`` (as the CLI runs a scenario: ``Scenario.simulate``);
+    ``backend``: simulate's (None: its default; the recording predates the option: XLA)."""
     kind, scenario, overrides = RUNS[name]
     if kind == "robust":
-        return _robust()
+        return _robust(backend)
     from thrusttrack.scenarios import load
 
-    return load(scenario, overrides).simulate()
+    return load(scenario, overrides).simulate(**({} if backend is None else {"backend": backend}))
 
 
 def _indices(n):

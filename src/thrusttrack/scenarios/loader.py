@@ -76,13 +76,15 @@ class Scenario:
         object.__setattr__(self, "setup", setup)
         return setup
 
-    def simulate(self, progress=None):
-        """Run the scenario; returns a :class:`thrusttrack.SimResult`."""
+    def simulate(self, progress=None, backend=None):
+        """Run the scenario; returns a :class:`thrusttrack.SimResult`. ``backend``: a
+        :class:`thrusttrack.Backend` for :func:`thrusttrack.simulate` (None: its default)."""
         from ..simulate import simulate
 
         setup = self.build()
+        extra = {} if backend is None else {"backend": backend}
         try:
-            return simulate(setup.controller, setup.state0, plant=setup.plant, progress=progress, **setup.sim)
+            return simulate(setup.controller, setup.state0, plant=setup.plant, progress=progress, **setup.sim, **extra)
         except ScenarioError:
             raise
         except ParameterError as err:
