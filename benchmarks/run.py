@@ -434,6 +434,8 @@ def main(argv=None):
     ap.add_argument("--json", metavar="PATH", help="write all rows, ratios and the machine info as JSON")
     ap.add_argument("--repeats", type=int, default=None, help="repeats per measurement (default 5, quick 2)")
     ap.add_argument("--sections", default="a,b,c,d,e", help="comma list of a,b,c,d,e (default all)")
+    ap.add_argument("--user-rows", default=None, help="section (e) only: comma list of evaluate,rotorpy,simulate,"
+                    "environment,basilisk,cli (default all; simulate brings environment, its baseline)")
     ap.add_argument("--profile", action="store_true", help="also break one closed-loop step into its parts")
     args = ap.parse_args(argv)
     repeats = args.repeats or (2 if args.quick else 5)
@@ -482,7 +484,8 @@ def main(argv=None):
         print("\n(e) the calls a user makes, with their defaults")
         factory = lambda traj: tt.Backstepping(body(QUAD), traj if traj is not None else tt.trajectories.Circle(**CIRCLE),
                                                forces=[tt.Gravity(9.81)], kp=4.0, kd=2.8, k1=3.0, k2=3.0)
-        res["user"] = user_calls.run(factory, robust(), repeats, args.quick, row, timed)
+        rows = tuple(args.user_rows.split(",")) if args.user_rows else user_calls.ROWS
+        res["user"] = user_calls.run(factory, robust(), repeats, args.quick, row, timed, rows=rows)
 
     ratios = {}
     rp = res.get("rotorpy")

@@ -104,7 +104,8 @@ def bench_rotorpy_calls(repeats, quick, row, timed):
 
 
 def bench_simulate_defaults(nominal_factory, repeats, quick, row, timed):
-    """tt.simulate(ctrl, s0, t_final=10, dt=1e-3) with nothing else: the whole call, warm."""
+    """tt.simulate(ctrl, s0, t_final=10, dt=1e-3) with nothing else: the whole call, warm;
+    the default backend (AUTO: the generated C when a compiler is found) and Backend.JAX."""
     out = {}
     t_final = 2.0 if quick else 10.0
     fe = tt.trajectories.FigureEight(a=1.0, b=0.5, period=8.0, center=(0, 0, 1))
@@ -112,14 +113,16 @@ def bench_simulate_defaults(nominal_factory, repeats, quick, row, timed):
     for name, traj in (("analytic FigureEight", fe), ("FromFunction(FigureEight.position)",
                                                        tt.trajectories.FromFunction(fe.position))):
         ctrl = nominal_factory(traj)
-        tic = time.perf_counter()
-        tt.simulate(ctrl, s0, t_final=t_final, dt=1e-3)
-        first = time.perf_counter() - tic
-        med, mn, _ = timed(lambda: tt.simulate(ctrl, s0, t_final=t_final, dt=1e-3), max(2, repeats - 2), warmup=0)
-        row(SECTION, f"tt.simulate defaults, {name}", "simulated s per wall s (warm)", t_final / med, "s/s",
-            minimum=t_final / med, repeats=max(2, repeats - 2),
-            note=f"whole call {med:.3f} s for {t_final:g} s at 1 kHz; first call {first:.1f} s (compile)")
-        out[name.split()[0]] = t_final / med
+        for label, kw in (("", {}), ("backend=Backend.JAX, ", {"backend": tt.Backend.JAX})):
+            tic = time.perf_counter()
+            ran = tt.simulate(ctrl, s0, t_final=t_final, dt=1e-3, **kw).backend
+            first = time.perf_counter() - tic
+            med, mn, _ = timed(lambda: tt.simulate(ctrl, s0, t_final=t_final, dt=1e-3, **kw), max(2, repeats - 2), warmup=0)
+            row(SECTION, f"tt.simulate defaults, {label}{name}", "simulated s per wall s (warm)", t_final / med, "s/s",
+                minimum=t_final / mn, repeats=max(2, repeats - 2),
+                note=f"ran {ran}; whole call {med * 1e3:.1f} ms for {t_final:g} s at 1 kHz; first call in this "
+                     f"process {first:.2f} s (build or load)")
+            out[("jax " if kw else "") + name.split()[0]] = t_final / med
     return out
 
 
@@ -208,15 +211,24 @@ def bench_cli_commands(repeats, quick, row):
     return out
 
 
-def run(nominal_factory, robust_ctrl, repeats, quick, row, timed):
-    """All of section (e); returns the numbers the targets are computed from."""
+ROWS = ("evaluate", "rotorpy", "simulate", "environment", "basilisk", "cli")
+
+
+def run(nominal_factory, robust_ctrl, repeats, quick, row, timed, rows=ROWS):
+    """Section (e) (``rows``: a subset of :data:`ROWS`); returns the numbers the targets are computed from."""
     res = {}
-    res["evaluate"] = bench_evaluate(robust_ctrl, nominal_factory(None), repeats, quick, row, timed)
-    res["rotorpy"] = bench_rotorpy_calls(repeats, quick, row, timed)
-    res["simulate"] = bench_simulate_defaults(nominal_factory, repeats, quick, row, timed)
-    res["environment_run"] = bench_environment_run(repeats, quick, row)
-    res["basilisk_step_s"] = bench_basilisk_step(repeats, quick, row)
-    res["cli"] = bench_cli_commands(repeats, quick, row)
+    if "evaluate" in rows:
+        res["evaluate"] = bench_evaluate(robust_ctrl, nominal_factory(None), repeats, quick, row, timed)
+    if "rotorpy" in rows or "evaluate" in rows:
+        res["rotorpy"] = bench_rotorpy_calls(repeats, quick, row, timed)
+    if "simulate" in rows:
+        res["simulate"] = bench_simulate_defaults(nominal_factory, repeats, quick, row, timed)
+    if "environment" in rows or "simulate" in rows:
+        res["environment_run"] = bench_environment_run(repeats, quick, row)
+    if "basilisk" in rows:
+        res["basilisk_step_s"] = bench_basilisk_step(repeats, quick, row)
+    if "cli" in rows:
+        res["cli"] = bench_cli_commands(repeats, quick, row)
     return res
 
 
@@ -224,11 +236,12 @@ def ratios(res) -> dict:
     """The targets of issue 14, as ratios within this run."""
     r = {}
     rp = res.get("rotorpy")
-    if rp:
+    if rp and res.get("evaluate"):
         r["evaluate_nominal_vs_se3control"] = rp["se3_update_s"] / res["evaluate"]["nominal"]
         r["evaluate_robust_vs_se3control"] = rp["se3_update_s"] / res["evaluate"]["robust"]
+    if rp:
         r["rotorpy_controller_vs_se3control"] = rp["se3_update_s"] / rp["rotorpy_controller_update_s"]
-    if res.get("environment_run"):
+    if res.get("environment_run") and res.get("simulate"):
         for k, v in res["simulate"].items():
             r[f"simulate_defaults_{k}_vs_environment_run"] = v / res["environment_run"]
     if res.get("basilisk_step_s") is not None:

@@ -228,19 +228,20 @@ def test_compiled_programs_are_bounded_and_given_back(monkeypatch):
     s0 = S0._replace(p=np.array([0.2, 0, 1]))
     monkeypatch.setattr(C.PROGRAMS, "max_programs", 2)
     kw = dict(t_final=0.05, dt=0.001)
+    jx = dict(kw, backend=tt.Backend.JAX)   # XLA's programs are what is bounded
     base = C.map_count()[0]
-    first = simulate(ctrl, s0, record_every=1, **kw)
+    first = simulate(ctrl, s0, record_every=1, **jx)
     one = C.map_count()[0] - base  # what one program holds (hundreds of maps)
     maps = []
     for k in range(2, 8):
-        simulate(ctrl, s0, record_every=k, **kw)
+        simulate(ctrl, s0, record_every=k, **jx)
         assert len(C.PROGRAMS) <= 2
         maps.append(C.map_count()[0])
     assert one > 100
     # six more compiles with two kept: the maps of the evicted ones came back (JAX keeps
     # ~10 per compile of its own bookkeeping, far below one program's)
     assert maps[-1] - maps[1] < one / 2, (one, maps)
-    again = simulate(ctrl, s0, record_every=7, **kw)
+    again = simulate(ctrl, s0, record_every=7, **jx)
     assert again.compile_time == 0.0
     # one cache for simulate's and simulate_batch's programs: evicting a batch program gives
     # its maps back too
@@ -248,11 +249,11 @@ def test_compiled_programs_are_bounded_and_given_back(monkeypatch):
     tt.simulate_batch(ctrl, states, summary_only=True, **kw)
     before = C.map_count()[0]
     for k in (2, 3):
-        simulate(ctrl, s0, record_every=k, **kw)  # evicts the batch program, then another
+        simulate(ctrl, s0, record_every=k, **jx)  # evicts the batch program, then another
     assert C.map_count()[0] - before < one / 2
     # near the system's limit every kept program is given back before the next compile
     monkeypatch.setattr(C.PROGRAMS, "map_budget", 0.0)
-    res = simulate(ctrl, s0, record_every=1, **kw)
+    res = simulate(ctrl, s0, record_every=1, **jx)
     assert len(C.PROGRAMS) == 1
     np.testing.assert_array_equal(res.p, first.p)
 
@@ -266,7 +267,8 @@ def test_clear_caches_calls_every_registered_cache_and_empties_the_programs():
     mine = {"program": object()}
     C.register(mine.clear)
     try:
-        tt.simulate(_ctrl(), S0._replace(p=np.array([0.2, 0, 1])), t_final=0.01, dt=0.001, record_every=1)
+        tt.simulate(_ctrl(), S0._replace(p=np.array([0.2, 0, 1])), t_final=0.01, dt=0.001, record_every=1,
+                    backend=tt.Backend.JAX)   # an XLA program in PROGRAMS
         assert len(C.PROGRAMS) >= 1
         tt.clear_caches()
         assert mine == {} and len(C.PROGRAMS) == 0

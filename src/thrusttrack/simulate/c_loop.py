@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import summary as sm
+from ..compile_cache import register
 from ..codegen.build import cache_folder, compile_shared, compiler
 from ..codegen.program import GENERATOR_FILES, CTypes, Sym, UnsupportedPrimitive, arg, scalarize, statement
 from ..laws.extension import project
@@ -376,6 +377,7 @@ class CLoop:
 
 
 _LOOPS: dict = {}
+register(_LOOPS.clear)   # clear_caches() forgets them (a later run loads the library from disk)
 
 
 def loop_for(law_fn, P, state0, ext0, spec, cc=None) -> CLoop:
