@@ -397,7 +397,7 @@ import numpy as np, thrusttrack as tt
 body = tt.RigidBody(mass=0.5, inertia=[0.003, 0.003, 0.005], thrust_axis=[0, 0, 1])
 ctrl = tt.Backstepping(body, tt.trajectories.Setpoint((0, 0, 1)), forces=[tt.Gravity(9.81)], kp=4.0, kd=2.8, k1=3.0, k2=3.0)
 s0 = tt.State(p=np.array([0.1, 0, 1]), v=np.zeros(3), R=np.eye(3), w=np.zeros(3))
-res = tt.simulate(ctrl, s0, t_final=0.05, dt=1e-3, record_every=1)
+res = tt.simulate(ctrl, s0, t_final=0.05, dt=1e-3, record_every=1, backend=tt.Backend.%s)
 import jax
 print(jax.config.jax_compilation_cache_dir or "-", res.compile_time)
 """
@@ -410,7 +410,8 @@ def test_library_uses_the_persistent_cache_unless_switched_off(tmp_path, switch)
     env.pop("THRUSTTRACK_CACHE", None)
     if switch == "off":
         env["THRUSTTRACK_CACHE"] = "0"
-    proc = subprocess.run([sys.executable, "-c", LIBRARY_RUN], env=env, capture_output=True, text=True, timeout=300)
+    # XLA's persistent cache is what is switched (the loop compiled by XLA: Backend.JAX)
+    proc = subprocess.run([sys.executable, "-c", LIBRARY_RUN % "JAX"], env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     folder, compile_s = proc.stdout.split()[-2], float(proc.stdout.split()[-1])
     files = os.listdir(cache) if cache.exists() else []
@@ -419,3 +420,11 @@ def test_library_uses_the_persistent_cache_unless_switched_off(tmp_path, switch)
         assert files or compile_s < 1.0, (compile_s, files)  # programs that took ≥ 1 s are written
     else:
         assert folder == "-" and files == []
+    # the generated-C loop (the default) keeps its library in the same folder, or nothing when off
+    proc = subprocess.run([sys.executable, "-c", LIBRARY_RUN % "C"], env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    kept = os.listdir(cache / "codegen") if (cache / "codegen").exists() else []
+    if switch == "on":
+        assert any(f.startswith("tt_loop-") and f.endswith(".so") for f in kept), kept
+    else:
+        assert not cache.exists() or os.listdir(cache) == [], os.listdir(cache)

@@ -40,6 +40,7 @@ def check_reference(trajectory, t0: float, t_final: float, field: str = "traject
 
 
 _REFERENCE_JIT: list = []
+_REGISTERED: list = []
 
 
 def _compiled_reference(trajectory, t):
@@ -49,6 +50,9 @@ def _compiled_reference(trajectory, t):
     import jax   # not at import: the command line's quick commands do not load JAX
 
     if not _REFERENCE_JIT:
+        if not _REGISTERED:
+            from .compile_cache import register
+            _REGISTERED.append(register(_REFERENCE_JIT.clear))   # clear_caches() gives its programs back
         _REFERENCE_JIT.append(jax.jit(lambda tr, s: tr.reference(s)))
     try:
         return _REFERENCE_JIT[0](trajectory, float(t))

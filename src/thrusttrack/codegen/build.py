@@ -44,12 +44,13 @@ def compiler(cc=None) -> str:
     return cc
 
 
-def compile_shared(csource, extra_flags=(), cc=None) -> str:
-    """The path of the shared library of ``csource`` (compiled now or found in the cache)."""
+def compile_shared(csource, extra_flags=(), cc=None, *, folder=None) -> str:
+    """The path of the shared library of ``csource`` (compiled now or found in the cache;
+    ``folder``: another folder than :func:`cache_folder`)."""
     cc = compiler(cc)
     flags = ["-O2", *WARNING_FLAGS, "-fPIC", "-shared", *extra_flags]
     key = hashlib.sha256("\0".join([csource.header, csource.source, cc, *flags]).encode()).hexdigest()[:24]
-    folder = cache_folder()
+    folder = folder or cache_folder()
     lib = os.path.join(folder, f"{csource.name}-{key}.so")
     if os.path.exists(lib):
         return lib

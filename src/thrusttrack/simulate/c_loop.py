@@ -27,17 +27,21 @@ source files and the compiler: whatever changes the C changes one of these.
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import dataclasses
 import hashlib
 import os
 import re
+import shutil
+import tempfile
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import cache
 from .. import summary as sm
 from ..compile_cache import register
 from ..codegen.build import cache_folder, compile_shared, compiler
@@ -135,6 +139,15 @@ def _generator_digest() -> str:
 
 
 _GEN_DIGEST: list = []
+_SCRATCH: list = []
+
+
+def _scratch_folder() -> str:
+    """A folder for this process's libraries when the cache is off (removed at exit)."""
+    if not _SCRATCH:
+        _SCRATCH.append(tempfile.mkdtemp(prefix="thrusttrack-c-loop-"))
+        atexit.register(shutil.rmtree, _SCRATCH[0], True)
+    return _SCRATCH[0]
 
 
 # -- the JAX functions that are translated -------------------------------------------
@@ -293,7 +306,9 @@ class CLoop:
             _GEN_DIGEST.append(_generator_digest())
         cc = compiler(cc)
         key = hashlib.sha256("\0".join([_jaxpr_key(closed_u), _jaxpr_key(closed_i), _GEN_DIGEST[0], cc]).encode()).hexdigest()[:32]
-        index = os.path.join(cache_folder(), f"{NAME}-{key}.lib")
+        keep = not cache.is_disabled()   # THRUSTTRACK_CACHE=0 / --no-cache: nothing kept on disk
+        folder = cache_folder() if keep else _scratch_folder()
+        index = os.path.join(folder, f"{NAME}-{key}.lib")
         lib = None
         if os.path.exists(index):
             with open(index, encoding="utf-8") as fh:
@@ -307,7 +322,7 @@ class CLoop:
                                _targets(self.c_layout, "NF", "NI") + [f"R[{j}]" for j in range(self.nrec)])
             init_lines = _body(ct, closed_i, p_syms + _syms(self.s_layout, "S", "SI"), _targets(self.c_layout, "NF", "NI"))
             src = _c_source(unit_lines, init_lines, self.ncf, self.nci, self.nrec, self.alive_at)
-            lib = compile_shared(_Source(NAME, "", src), cc=cc)
+            lib = compile_shared(_Source(NAME, "", src), cc=cc, folder=folder)
             tmp = f"{index}.{os.getpid()}.tmp"
             with open(tmp, "w", encoding="utf-8") as fh:
                 fh.write(lib)
