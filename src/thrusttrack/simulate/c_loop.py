@@ -55,6 +55,9 @@ __all__ = ["CLoop", "loop_for", "CLoopUnsupported", "GEN_VERSION"]
 GEN_VERSION = 1
 NAME = "tt_loop"
 CHUNK_STEPS = 1 << 16   # steps (samples) per C call at most: Ctrl-C and progress between calls
+# plant substeps per control sample written out in C at most (measured from a cold cache, nominal
+# law: n_sub = 10 builds in 2.9 s, 100 in 128 s; a loop over one substep function is the way past it)
+MAX_N_SUB = 16
 
 
 class CLoopUnsupported(Exception):
@@ -398,6 +401,10 @@ register(_LOOPS.clear)   # clear_caches() forgets them (a later run loads the li
 def loop_for(law_fn, P, state0, ext0, spec, cc=None) -> CLoop:
     """The CLoop of this structure (built once per process; raises CLoopUnsupported with
     the reason when the program has no C translation)."""
+    if spec.n_sub > MAX_N_SUB:
+        raise CLoopUnsupported(f"the control period is {spec.n_sub} plant steps; the C loop writes a sample's "
+                               f"substeps out, and its compile time grows past a minute beyond {MAX_N_SUB} "
+                               "(use a shorter control period or a longer dt, or Backend.JAX)")
     spec = RunSpec(n_records=1, record_every=1, n_sub=spec.n_sub, summary=spec.summary)  # what the C depends on
     leaves, td = jax.tree.flatten((P, state0, ext0))
     key = (law_fn, td, tuple((np.shape(x), np.result_type(x).str) for x in leaves), spec.n_sub, spec.summary, cc)
