@@ -190,12 +190,10 @@ def test_backend_options_and_errors(monkeypatch):
     assert e.value.field == "backend" and "no C compiler" in str(e.value)
 
 
-def test_long_control_period_runs_xla_with_a_warning(monkeypatch):
-    """More plant substeps per sample than the C loop writes out: AUTO says so and runs XLA."""
-    monkeypatch.setattr(backend_mod, "_WARNED", set())
-    with pytest.warns(BackendWarning, match="control period is 50 plant steps"):
-        r = tt.simulate(_nominal(), S0, t_final=0.2, dt=1e-3, control_rate=20.0)
-    assert r.backend == "jax"
+def test_long_control_period_agrees():
+    """50 plant substeps per sample (20 Hz control at 1 kHz): the driver loops one substep."""
+    c, j, _ = _both(_nominal(), t_final=0.5, dt=1e-3, control_rate=20.0)
+    _agree(c, j)
 
 
 def test_untranslatable_program_falls_back_with_a_warning(monkeypatch):

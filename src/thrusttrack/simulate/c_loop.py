@@ -5,12 +5,14 @@ One concept: the C form of :func:`thrusttrack.simulate.integrator.run`'s loop.
 The C is printed from the jaxpr of the loop's own JAX functions (the codegen walker,
 :mod:`thrusttrack.codegen.program`), so the mathematics is written once:
 
-* ``unit``: one step (continuous: RK4 with its four law evaluations) or one control
-  sample (sampled: the law once and its n_sub plant substeps), from
+* ``unit``: one step (continuous: RK4 with its four law evaluations), or the head of one
+  control sample (sampled: the law once, the command to hold), from
   :func:`~thrusttrack.simulate.integrator.loop_body`, with the record of the step's
   start (:func:`~thrusttrack.simulate.integrator.record_dict`, packed as the JAX loop
   packs it) and, for simulate's default records, the summary fold
   (:func:`thrusttrack.summary.fold`) of that record;
+* ``sub`` (sampled): one plant substep under the held command (``sample_sub``), which the
+  driver calls n_sub times per sample (the substeps are not written out n_sub times);
 * ``init``: the carry at t0 (the thrust state projected, the reference at t0, the empty
   fold), as :func:`~thrusttrack.simulate.integrator.run` builds it.
 
@@ -55,9 +57,6 @@ __all__ = ["CLoop", "loop_for", "CLoopUnsupported", "GEN_VERSION"]
 GEN_VERSION = 1
 NAME = "tt_loop"
 CHUNK_STEPS = 1 << 16   # steps (samples) per C call at most: Ctrl-C and progress between calls
-# plant substeps per control sample written out in C at most (measured from a cold cache, nominal
-# law: n_sub = 10 builds in 2.9 s, 100 in 128 s; a loop over one substep function is the way past it)
-MAX_N_SUB = 16
 
 
 class CLoopUnsupported(Exception):
@@ -156,21 +155,40 @@ def _scratch_folder() -> str:
 # -- the JAX functions that are translated -------------------------------------------
 
 def _unit_fn(law_fn, spec):
-    summary = spec.summary
+    """unit(P, carry, k) -> (carry', packed record): one step (continuous), or the head of
+    sample k (sampled: the law, the record and the fold; the carry's reference updated, its
+    state not yet advanced) with the held command as a third output."""
+    summary, sampled = spec.summary, spec.n_sub > 0
 
     def unit(P, carry, k):
         params, traj, plant, J_inv, t0, dt, settle_tol = P
-        _, advance_one = loop_body(law_fn, params, traj, plant, J_inv, t0, dt, spec)
+        _, advance_one, (head, _) = loop_body(law_fn, params, traj, plant, J_inv, t0, dt, spec)
         inner, acc = carry
         X, alive = inner[0], inner[1]
-        inner, (t, ref, cmd, diag, applied) = advance_one(inner, k)
+        if sampled:
+            t, ref, cmd, diag, applied = head(inner, k)
+            inner = (inner[0], inner[1], inner[2], ref)
+        else:
+            inner, (t, ref, cmd, diag, applied) = advance_one(inner, k)
         rec = record_dict(t, X, ref, cmd, diag, applied, traj)
         if summary:   # simulate's default: every step folded, as RunSpec(fold_every=True)
             acc = sm.fold(acc, rec, alive, settle_tol, jnp)
         packed = jnp.concatenate([jnp.ravel(x).astype(jnp.float64) for x in jax.tree.leaves(rec)])
-        return (inner, acc), packed
+        return ((inner, acc), packed, (t, cmd)) if sampled else ((inner, acc), packed)
 
     return unit
+
+
+def _sub_fn(law_fn, spec):
+    """sub(P, carry, held, i) -> carry': plant substep i under the held (t_j, cmd)."""
+    def sub(P, carry, held, i):
+        params, traj, plant, J_inv, t0, dt, _ = P
+        _, _, (_, sample_sub) = loop_body(law_fn, params, traj, plant, J_inv, t0, dt, spec)
+        inner, acc = carry
+        X, alive, t_fail = sample_sub((inner[0], inner[1], inner[2]), i, *held)
+        return (X, alive, t_fail, inner[3]), acc
+
+    return sub
 
 
 def _init_fn(summary):
@@ -206,8 +224,33 @@ def _targets(layout, fname, iname):
     return out
 
 
-def _c_source(unit_lines, init_lines, ncf, nci, nrec, alive_at) -> str:
+def _c_source(unit_lines, init_lines, ncf, nci, nrec, alive_at, sub_lines=None, nh=0, n_sub=0) -> str:
     ind = lambda lines: "\n".join("    " + ln for ln in lines)  # noqa: E731
+    sampled = sub_lines is not None
+    if sampled:
+        head = "double *H"
+        sub = f"""
+/* plant substep i of a sample under its held command H */
+static void sub(const double *P, const int *PI, const double *CF, const int *CI, const double *H, int i,
+                double *NF, int *NI)
+{{
+    (void)P; (void)PI; (void)CF; (void)CI; (void)H; (void)i;
+{ind(sub_lines)}
+}}
+"""
+        call = """unit(P, PI, cf, ci, k0 + j, nf, ni, r, held);
+        tf = cf; cf = nf; nf = tf;
+        ti = ci; ci = ni; ni = ti;
+        for (int i = 0; i < N_SUB; ++i) {
+            sub(P, PI, cf, ci, held, i, nf, ni);
+            tf = cf; cf = nf; nf = tf;
+            ti = ci; ci = ni; ni = ti;
+        }"""
+    else:
+        head, sub = "double *H", ""
+        call = """unit(P, PI, cf, ci, k0 + j, nf, ni, r, held);
+        tf = cf; cf = nf; nf = tf;
+        ti = ci; ci = ni; ni = ti;"""
     return f"""/* {NAME}: simulate's closed loop, generated by thrusttrack.simulate.c_loop. Do not edit. */
 #include <math.h>
 #include <string.h>
@@ -215,15 +258,18 @@ def _c_source(unit_lines, init_lines, ncf, nci, nrec, alive_at) -> str:
 #define NCF {max(ncf, 1)}
 #define NCI {max(nci, 1)}
 #define NREC {nrec}
+#define NH {max(nh, 1)}
+#define N_SUB {n_sub}
 
-/* one step (or control sample) k: carry (CF, CI) -> (NF, NI); R: the record of its start */
+/* one step (continuous) or the head of one control sample k: carry (CF, CI) -> (NF, NI);
+   R: the record of its start; H: the command held over the sample (sampled) */
 static void unit(const double *P, const int *PI, const double *CF, const int *CI, int k,
-                 double *NF, int *NI, double *R)
+                 double *NF, int *NI, double *R, {head})
 {{
-    (void)P; (void)PI; (void)CF; (void)CI; (void)k;
+    (void)P; (void)PI; (void)CF; (void)CI; (void)k; (void)H;
 {ind(unit_lines)}
 }}
-
+{sub}
 /* the carry at t0 from the initial state S */
 int {NAME}_init(const double *P, const int *PI, const double *S, const int *SI, double *NF, int *NI)
 {{
@@ -232,12 +278,12 @@ int {NAME}_init(const double *P, const int *PI, const double *S, const int *SI, 
     return 0;
 }}
 
-/* steps k0 .. k0+n-1 from the carry (CF, CI), updated in place; the record of every
-   step j with j % per_record == 0 goes to rec + (j / per_record) * NREC. Returns the
-   steps done: n, or fewer when a step went non-finite (alive false after it). */
+/* steps (samples) k0 .. k0+n-1 from the carry (CF, CI), updated in place; the record of
+   every j with j % per_record == 0 goes to rec + (j / per_record) * NREC. Returns the
+   steps done: n, or fewer when the state went non-finite (alive false after it). */
 int {NAME}_run(const double *P, const int *PI, double *CF, int *CI, int k0, int n, int per_record, double *rec)
 {{
-    double fa[NCF], fb[NCF], scratch[NREC];
+    double fa[NCF], fb[NCF], scratch[NREC], held[NH];
     int ia[NCI], ib[NCI];
     double *cf = fa, *nf = fb, *tf;
     int *ci = ia, *ni = ib, *ti;
@@ -246,9 +292,7 @@ int {NAME}_run(const double *P, const int *PI, double *CF, int *CI, int k0, int 
     memcpy(ia, CI, sizeof ia);
     for (int j = 0; j < n; ++j) {{
         double *r = (j % per_record == 0) ? rec + (long)(j / per_record) * NREC : scratch;
-        unit(P, PI, cf, ci, k0 + j, nf, ni, r);
-        tf = cf; cf = nf; nf = tf;
-        ti = ci; ci = ni; ni = ti;
+        {call}
         done = j + 1;
         if (!ci[{alive_at}]) break;
     }}
@@ -288,9 +332,17 @@ class CLoop:
         init = _init_fn(spec.summary)
         carry0 = jax.eval_shape(init, P, state0, ext0)
         k = jnp.zeros((), jnp.int32)
+        sampled = spec.n_sub > 0
         closed_u = jax.make_jaxpr(unit)(P, carry0, k)
         closed_i = jax.make_jaxpr(init)(P, state0, ext0)
-        (carry1, packed) = jax.eval_shape(unit, P, carry0, k)
+        carry1, packed, *held = jax.eval_shape(unit, P, carry0, k)
+        closed_s = None
+        if sampled:
+            self.h_layout, nh, nhi = _layout(jax.tree.leaves(held[0]))
+            if nhi:
+                raise CLoopUnsupported("the held command has integer leaves")
+            sub = _sub_fn(law_fn, spec)
+            closed_s = jax.make_jaxpr(sub)(P, carry0, held[0], k)
         if jax.tree.structure(carry1) != jax.tree.structure(carry0):
             raise AssertionError("the step changes the carry's structure")
         self.p_def = jax.tree.structure(P)
@@ -308,7 +360,8 @@ class CLoop:
         if not _GEN_DIGEST:
             _GEN_DIGEST.append(_generator_digest())
         cc = compiler(cc)
-        key = hashlib.sha256("\0".join([_jaxpr_key(closed_u), _jaxpr_key(closed_i), _GEN_DIGEST[0], cc]).encode()).hexdigest()[:32]
+        parts = [_jaxpr_key(closed_u), _jaxpr_key(closed_i), _jaxpr_key(closed_s) if sampled else "", str(spec.n_sub)]
+        key = hashlib.sha256("\0".join(parts + [_GEN_DIGEST[0], cc]).encode()).hexdigest()[:32]
         keep = not cache.is_disabled()   # THRUSTTRACK_CACHE=0 / --no-cache: nothing kept on disk
         folder = cache_folder() if keep else _scratch_folder()
         index = os.path.join(folder, f"{NAME}-{key}.lib")
@@ -321,10 +374,20 @@ class CLoop:
         if lib is None:
             ct = CTypes("float64", nan_minmax=True)
             p_syms = _syms(self.p_layout, "P", "PI")
-            unit_lines = _body(ct, closed_u, p_syms + _syms(self.c_layout, "CF", "CI") + [np.asarray(Sym("k", "i"))],
-                               _targets(self.c_layout, "NF", "NI") + [f"R[{j}]" for j in range(self.nrec)])
+            c_syms = _syms(self.c_layout, "CF", "CI")
+            k_sym = [np.asarray(Sym("k", "i"))]
+            targets = _targets(self.c_layout, "NF", "NI") + [f"R[{j}]" for j in range(self.nrec)]
+            sub_lines, nh = None, 0
+            if sampled:
+                targets += _targets(self.h_layout, "H", "HI")
+                h_syms = _syms(self.h_layout, "H", "HI")
+                nh = sum(int(np.prod(lf.shape, dtype=int)) for lf in self.h_layout)
+                sub_lines = _body(ct, closed_s, p_syms + c_syms + h_syms + [np.asarray(Sym("i", "i"))],
+                                  _targets(self.c_layout, "NF", "NI"))
+            unit_lines = _body(ct, closed_u, p_syms + c_syms + k_sym, targets)
             init_lines = _body(ct, closed_i, p_syms + _syms(self.s_layout, "S", "SI"), _targets(self.c_layout, "NF", "NI"))
-            src = _c_source(unit_lines, init_lines, self.ncf, self.nci, self.nrec, self.alive_at)
+            src = _c_source(unit_lines, init_lines, self.ncf, self.nci, self.nrec, self.alive_at,
+                            sub_lines=sub_lines, nh=nh, n_sub=spec.n_sub)
             lib = compile_shared(_Source(NAME, "", src), cc=cc, folder=folder)
             tmp = f"{index}.{os.getpid()}.tmp"
             with open(tmp, "w", encoding="utf-8") as fh:
@@ -346,7 +409,7 @@ class CLoop:
         def first(P, carry):
             params, traj, plant, J_inv, t0, dt, _ = P
             inner = carry[0]
-            _, adv = loop_body(law_fn, params, traj, plant, J_inv, t0, dt, spec)
+            _, adv, _ = loop_body(law_fn, params, traj, plant, J_inv, t0, dt, spec)
             _, (t, ref, cmd, diag, applied) = adv(inner, jnp.zeros((), jnp.int32))
             return record_dict(t, inner[0], ref, cmd, diag, applied, traj)
 
@@ -401,10 +464,6 @@ register(_LOOPS.clear)   # clear_caches() forgets them (a later run loads the li
 def loop_for(law_fn, P, state0, ext0, spec, cc=None) -> CLoop:
     """The CLoop of this structure (built once per process; raises CLoopUnsupported with
     the reason when the program has no C translation)."""
-    if spec.n_sub > MAX_N_SUB:
-        raise CLoopUnsupported(f"the control period is {spec.n_sub} plant steps; the C loop writes a sample's "
-                               f"substeps out, and its compile time grows past a minute beyond {MAX_N_SUB} "
-                               "(use a shorter control period or a longer dt, or Backend.JAX)")
     spec = RunSpec(n_records=1, record_every=1, n_sub=spec.n_sub, summary=spec.summary)  # what the C depends on
     leaves, td = jax.tree.flatten((P, state0, ext0))
     key = (law_fn, td, tuple((np.shape(x), np.result_type(x).str) for x in leaves), spec.n_sub, spec.summary, cc)

@@ -101,12 +101,15 @@ def record_dict(t, X, ref, cmd, diag, applied, traj):
                 **({} if ext.obs is None else {"obs": ext.obs}))
 
 def loop_body(law_fn, params, traj, plant, J_inv, t0, dt, spec: RunSpec):
-    """The loop's one-step functions for these arguments: (``stage``, ``advance_one``).
+    """The loop's one-step functions for these arguments: (``stage``, ``advance_one``,
+    (``sample_head``, ``sample_sub``)).
 
     ``stage(t, X, ref)`` is the closed loop's rate at (t, X) (the law once) and what a record
     keeps of it; ``advance_one(carry, k)`` is one RK4 step k (continuous) or one control
     sample k (``spec.n_sub`` > 0) of the carry (X, alive, t_fail, ref), returning the new
-    carry and the record terms of (t_k, X_k). :func:`run` scans them; the generated-C loop
+    carry and the record terms of (t_k, X_k); a sample is ``sample_head(carry, j)`` (the law,
+    the terms) and ``n_sub`` times ``sample_sub((X, alive, t_fail), i, t_j, cmd)``. :func:`run`
+    scans them; the generated-C loop
     (:mod:`thrusttrack.simulate.c_loop`) translates the same functions."""
     sampled = spec.n_sub > 0
 
@@ -151,38 +154,44 @@ def loop_body(law_fn, params, traj, plant, J_inv, t0, dt, spec: RunSpec):
         X, alive, t_fail = advance(X, alive, t_fail, Xn, ok, t)
         return (X, alive, t_fail, ref_n), (t, ref0, cmd, diag, applied)
 
-    def sample(carry, j):
-        """One control period from sample j: the law once, its command held over n_sub steps."""
-        X, alive, t_fail, _ = carry
+    def sample_head(carry, j):
+        """The law at sample j: (t_j, ref, cmd, diag, applied); the command is then held."""
+        X = carry[0]
         t = t0 + j * spec.n_sub * dt
         ref = reference_at(traj, t)
         state, ext = X
         cmd, diag = law_fn(params, state, ext, ref)
         _, applied = _plant_rate(plant, J_inv, t, state, ext.u, cmd.torque)
+        return t, ref, cmd, diag, applied
+
+    def sample_sub(c, i, t, cmd):
+        """Plant substep i of the sample at t under the held ``cmd``: (X, alive, t_fail)."""
         obs_rate = cmd.ext_rate.obs
+        X, alive, t_fail = c
+        ti = t + i * dt
+        state, ext = X
+        # (u, u̇, obs) under the held ü, through the one extension function; the
+        # plant's RK4 stages get u where the stages are
+        held = advance_held(ext, cmd.thrust_ddot, obs_rate, dt, hold=ThrustHold.RK4, limits=plant.limits)
+        u1, u2, u3, u4 = held.thrust
+        f = lambda tk, sk, uk: _plant_rate(plant, J_inv, tk, sk, uk, cmd.torque)[0]  # noqa: E731
+        k1 = f(ti, state, u1)
+        k2 = f(ti + 0.5 * dt, _axpy_state(0.5 * dt, k1, state), u2)
+        k3 = f(ti + 0.5 * dt, _axpy_state(0.5 * dt, k2, state), u3)
+        k4 = f(ti + dt, _axpy_state(dt, k3, state), u4)
+        state_n = _axpy_state(dt / 6.0, _rk4_sum(k1, k2, k3, k4), state)
+        Xn, ok = _finish_step(plant, X, (state_n, held.ext), projected=True)
+        return advance(X, alive, t_fail, Xn, ok, ti)
 
-        def sub(c, i):
-            X, alive, t_fail = c
-            ti = t + i * dt
-            state, ext = X
-            # (u, u̇, obs) under the held ü, through the one extension function; the
-            # plant's RK4 stages get u where the stages are
-            held = advance_held(ext, cmd.thrust_ddot, obs_rate, dt, hold=ThrustHold.RK4, limits=plant.limits)
-            u1, u2, u3, u4 = held.thrust
-            f = lambda tk, sk, uk: _plant_rate(plant, J_inv, tk, sk, uk, cmd.torque)[0]  # noqa: E731
-            k1 = f(ti, state, u1)
-            k2 = f(ti + 0.5 * dt, _axpy_state(0.5 * dt, k1, state), u2)
-            k3 = f(ti + 0.5 * dt, _axpy_state(0.5 * dt, k2, state), u3)
-            k4 = f(ti + dt, _axpy_state(dt, k3, state), u4)
-            state_n = _axpy_state(dt / 6.0, _rk4_sum(k1, k2, k3, k4), state)
-            Xn, ok = _finish_step(plant, X, (state_n, held.ext), projected=True)
-            return advance(X, alive, t_fail, Xn, ok, ti), None
-
-        X1, alive, t_fail = jax.lax.fori_loop(0, spec.n_sub, lambda i, c: sub(c, i)[0], (X, alive, t_fail),
+    def sample(carry, j):
+        """One control period from sample j: the law once, its command held over n_sub steps."""
+        X, alive, t_fail, _ = carry
+        t, ref, cmd, diag, applied = sample_head(carry, j)
+        X1, alive, t_fail = jax.lax.fori_loop(0, spec.n_sub, lambda i, c: sample_sub(c, i, t, cmd), (X, alive, t_fail),
                                               unroll=spec.unroll)
         return (X1, alive, t_fail, ref), (t, ref, cmd, diag, applied)
 
-    return stage, (sample if sampled else step)
+    return stage, (sample if sampled else step), (sample_head, sample_sub)
 
 
 # -- the run ------------------------------------------------------------------------
@@ -205,7 +214,7 @@ def run(law_fn, params, traj, plant, state0: State, ext0: Ext, t0, dt, spec: Run
     steps_per_record = spec.steps_per_record
     J_inv = jnp.linalg.inv(plant.body.inertia)
 
-    stage, advance_one = loop_body(law_fn, params, traj, plant, J_inv, t0, dt, spec)
+    stage, advance_one, _ = loop_body(law_fn, params, traj, plant, J_inv, t0, dt, spec)
     per_record = spec.record_every
     carry0 = ((X0, jnp.asarray(True), jnp.asarray(jnp.nan, dtype=jnp.float64), reference_at(traj, t0)),
               (acc0 if acc0 is not None else sm.fold_init(jnp, jnp.float64)) if spec.summary else None,
