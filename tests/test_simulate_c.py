@@ -135,6 +135,10 @@ def test_observer_and_every_step_records_agree():
     c, j, _ = _both(ctrl, t_final=1.0, dt=1e-3, disturbance=dist, record_every=1)
     _agree(c, j)
     assert c.d_hat is not None and np.allclose(c.d_hat, j.d_hat, rtol=0, atol=RTOL * np.max(np.abs(j.d_hat)))
+    # sampled, with limits: the observer's rate is held with the command over the substeps
+    lim = tt.Limits(torque_max=0.004, thrust_min=0.5, thrust_max=8.0)
+    c, j, _ = _both(ctrl, t_final=0.5, dt=1e-3, control_rate=100.0, disturbance=dist, limits=lim)
+    _agree(c, j)
 
 
 def test_from_function_reference_agrees():
