@@ -215,3 +215,51 @@ def test_untranslatable_program_falls_back_with_a_warning(monkeypatch):
     with warnings.catch_warnings():
         warnings.simplefilter("error", BackendWarning)   # explicit JAX: no warning
         tt.simulate(ctrl, S0, t_final=0.1, dt=1e-3, backend=Backend.JAX)
+
+
+def test_walker_lgamma_and_nan_propagating_max_min():
+    """The two translations the C loop added: lgamma (folded on constants, emitted on
+    values) and max/min that propagate a NaN operand as XLA's do (CTypes(nan_minmax=True))."""
+    import ctypes
+    import dataclasses
+    import math
+    import os
+
+    from thrusttrack.codegen.build import compile_shared
+    from thrusttrack.codegen.program import CTypes, Sym, arg, scalarize, statement
+
+    def f(x, y):
+        return jnp.stack([jax.lax.lgamma(x), jax.lax.lgamma(jnp.float64(4.5)) + 0.0 * x,
+                          jnp.maximum(x, y), jnp.minimum(x, y), jnp.maximum(y, x), jnp.minimum(y, x)])
+
+    closed = jax.make_jaxpr(f)(1.0, 1.0)
+    prog = scalarize(closed, [np.asarray(Sym("in[0]", "f")), np.asarray(Sym("in[1]", "f"))])
+    ct = CTypes("float64", nan_minmax=True)
+    body = [ln for st in prog.stmts for ln in statement(ct, st)]
+    body += [f"out[{k}] = {arg(ct, v)};" for k, v in enumerate(prog.outputs)]
+    src = "#include <math.h>\nvoid f(const double *in, double *out)\n{\n" + "\n".join(body) + "\n}\n"
+
+    @dataclasses.dataclass
+    class Src:
+        name: str = "tt_walker_check"
+        header: str = ""
+        source: str = src
+
+        def write(self, folder):
+            with open(os.path.join(folder, f"{self.name}.c"), "w") as fh:
+                fh.write(self.source)
+
+    lib = ctypes.CDLL(compile_shared(Src()))
+    for x, y in ((3.7, 2.0), (np.nan, 2.0), (2.0, np.nan), (0.3, 0.3)):
+        out = np.zeros(6)
+        lib.f(np.array([x, y]).ctypes.data_as(ctypes.c_void_p), out.ctypes.data_as(ctypes.c_void_p))
+        want = np.array(jax.jit(f)(x, y))
+        # lgamma against the C library's reference value (XLA's own lgamma is a Lanczos
+        # approximation, ~1e-15 relative off: lgamma(3.7) 1.4280723266653907 vs 1.4280723266653883)
+        want[:2] = [math.lgamma(x) if np.isfinite(x) else np.nan, math.lgamma(4.5) + 0.0 * x]
+        assert np.array_equal(np.isnan(out), np.isnan(want)), (x, y, out, want)
+        ok = ~np.isnan(want)
+        # lgamma is not correctly rounded in any library: glibc's and Python's differ by 2 ulp
+        # at 0.3 (4e-16), so a few ulps
+        assert np.allclose(out[ok], want[ok], rtol=1e-15, atol=0), (x, y, out, want)
+        assert np.array_equal(out[2:], np.asarray(jax.jit(f)(x, y))[2:], equal_nan=True)   # max/min exactly
