@@ -14,7 +14,7 @@ Every time is the wall time of the public call (host arrays in, host arrays out)
 median of repeats; the internal rows of sections (a)-(d) time the best internal paths.
 The one-state calls run with their default back end (Backend.AUTO: the generated C when a
 compiler is found) and again with ``backend=tt.Backend.JAX`` (XLA), both reported.
-``THRUSTTRACK_BENCH_E=calls`` runs only the one-state rows (evaluate, RotorPy, Basilisk).
+``--user-rows evaluate,rotorpy,basilisk`` (benchmarks/run.py) runs only the one-state rows.
 """
 
 from __future__ import annotations
@@ -132,7 +132,8 @@ def bench_rotorpy_calls(repeats, quick, row, timed):
 
 
 def bench_simulate_defaults(nominal_factory, repeats, quick, row, timed):
-    """tt.simulate(ctrl, s0, t_final=10, dt=1e-3) with nothing else: the whole call, warm."""
+    """tt.simulate(ctrl, s0, t_final=10, dt=1e-3) with nothing else: the whole call, warm;
+    the default backend (AUTO: the generated C when a compiler is found) and Backend.JAX."""
     out = {}
     t_final = 2.0 if quick else 10.0
     fe = tt.trajectories.FigureEight(a=1.0, b=0.5, period=8.0, center=(0, 0, 1))
@@ -140,14 +141,16 @@ def bench_simulate_defaults(nominal_factory, repeats, quick, row, timed):
     for name, traj in (("analytic FigureEight", fe), ("FromFunction(FigureEight.position)",
                                                        tt.trajectories.FromFunction(fe.position))):
         ctrl = nominal_factory(traj)
-        tic = time.perf_counter()
-        tt.simulate(ctrl, s0, t_final=t_final, dt=1e-3)
-        first = time.perf_counter() - tic
-        med, mn, _ = timed(lambda: tt.simulate(ctrl, s0, t_final=t_final, dt=1e-3), max(2, repeats - 2), warmup=0)
-        row(SECTION, f"tt.simulate defaults, {name}", "simulated s per wall s (warm)", t_final / med, "s/s",
-            minimum=t_final / med, repeats=max(2, repeats - 2),
-            note=f"whole call {med:.3f} s for {t_final:g} s at 1 kHz; first call {first:.1f} s (compile)")
-        out[name.split()[0]] = t_final / med
+        for label, kw in (("", {}), ("backend=Backend.JAX, ", {"backend": tt.Backend.JAX})):
+            tic = time.perf_counter()
+            ran = tt.simulate(ctrl, s0, t_final=t_final, dt=1e-3, **kw).backend
+            first = time.perf_counter() - tic
+            med, mn, _ = timed(lambda: tt.simulate(ctrl, s0, t_final=t_final, dt=1e-3, **kw), max(2, repeats - 2), warmup=0)
+            row(SECTION, f"tt.simulate defaults, {label}{name}", "simulated s per wall s (warm)", t_final / med, "s/s",
+                minimum=t_final / mn, repeats=max(2, repeats - 2),
+                note=f"ran {ran}; whole call {med * 1e3:.1f} ms for {t_final:g} s at 1 kHz; first call in this "
+                     f"process {first:.2f} s (build or load)")
+            out[("jax " if kw else "") + name.split()[0]] = t_final / med
     return out
 
 
@@ -248,17 +251,23 @@ def bench_cli_commands(repeats, quick, row):
     return out
 
 
-def run(nominal_factory, robust_ctrl, repeats, quick, row, timed):
-    """All of section (e); returns the numbers the targets are computed from."""
+ROWS = ("evaluate", "rotorpy", "simulate", "environment", "basilisk", "cli")
+
+
+def run(nominal_factory, robust_ctrl, repeats, quick, row, timed, rows=ROWS):
+    """Section (e) (``rows``: a subset of :data:`ROWS`); returns the numbers the targets are computed from."""
     res = {}
-    res["evaluate"] = bench_evaluate(robust_ctrl, nominal_factory(None), repeats, quick, row, timed)
-    res["rotorpy"] = bench_rotorpy_calls(repeats, quick, row, timed)
-    calls_only = os.environ.get("THRUSTTRACK_BENCH_E") == "calls"
-    if not calls_only:
+    if "evaluate" in rows:
+        res["evaluate"] = bench_evaluate(robust_ctrl, nominal_factory(None), repeats, quick, row, timed)
+    if "rotorpy" in rows or "evaluate" in rows:
+        res["rotorpy"] = bench_rotorpy_calls(repeats, quick, row, timed)
+    if "simulate" in rows:
         res["simulate"] = bench_simulate_defaults(nominal_factory, repeats, quick, row, timed)
+    if "environment" in rows or "simulate" in rows:
         res["environment_run"] = bench_environment_run(repeats, quick, row)
-    res["basilisk_step_s"] = bench_basilisk_step(repeats, quick, row)
-    if not calls_only:
+    if "basilisk" in rows:
+        res["basilisk_step_s"] = bench_basilisk_step(repeats, quick, row)
+    if "cli" in rows:
         res["cli"] = bench_cli_commands(repeats, quick, row)
     return res
 
@@ -267,13 +276,16 @@ def ratios(res) -> dict:
     """The targets of issue 14, as ratios within this run."""
     r = {}
     rp = res.get("rotorpy")
-    if rp:
+    if rp and res.get("evaluate"):
         r["evaluate_nominal_vs_se3control"] = rp["se3_update_s"] / res["evaluate"]["nominal"]
         r["evaluate_robust_vs_se3control"] = rp["se3_update_s"] / res["evaluate"]["robust"]
+    if rp:
         r["rotorpy_controller_vs_se3control"] = rp["se3_update_s"] / rp["rotorpy_controller_update_s"]
+    if rp and res.get("evaluate"):
         # the same calls under backend=Backend.JAX (reported, no target)
         r["evaluate_nominal_jax_vs_se3control"] = rp["se3_update_s"] / res["evaluate"]["nominal_jax"]
         r["evaluate_robust_jax_vs_se3control"] = rp["se3_update_s"] / res["evaluate"]["robust_jax"]
+    if rp:
         r["rotorpy_controller_jax_vs_se3control"] = rp["se3_update_s"] / rp["rotorpy_controller_jax_update_s"]
     if res.get("environment_run") and res.get("simulate"):
         for k, v in res["simulate"].items():
