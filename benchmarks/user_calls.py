@@ -35,7 +35,14 @@ SECTION = "e user"
 
 
 def _per_call(fn, calls, repeats, timed):
-    med, mn, _ = timed(lambda: [fn() for _ in range(calls)], repeats)
+    """Seconds per call of ``fn`` (median, min over repeats of ``calls`` calls), the results
+    dropped as a control loop drops them: a list that keeps 1,000 results made the garbage
+    collector run inside the timing (+3 to +5 µs per call on a 7 µs call, measured), on
+    either side of a ratio."""
+    def loop():
+        for _ in range(calls):
+            fn()
+    med, mn, _ = timed(loop, repeats)
     return med / calls, mn / calls
 
 
