@@ -8,6 +8,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -130,9 +131,13 @@ def test_run_size_bound_is_the_largest_horizon_that_fits():
 def _interrupt(tmp_path, wait_for, extra):
     out = tmp_path / "out"
     env = dict(os.environ, THRUSTTRACK_CACHE_DIR=str(tmp_path / "cache"))
+    # SIGINT at its default disposition, as a terminal's Ctrl-C finds it: a runner started in
+    # the background by a shell without job control passes SIGINT on as ignored, and Python
+    # then keeps it ignored (the CLI rightly honours that; the test is about the terminal case)
     proc = subprocess.Popen([sys.executable, "-u", "-m", "thrusttrack", "run", "quadrotor", "--out", str(out),
                              "--progress", "always", *extra], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     seen = ""
     try:
         deadline = time.monotonic() + 240
