@@ -8,7 +8,6 @@ from __future__ import annotations
 import io
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -134,10 +133,12 @@ def _interrupt(tmp_path, wait_for, extra):
     # SIGINT at its default disposition, as a terminal's Ctrl-C finds it: a runner started in
     # the background by a shell without job control passes SIGINT on as ignored, and Python
     # then keeps it ignored (the CLI rightly honours that; the test is about the terminal case)
-    proc = subprocess.Popen([sys.executable, "-u", "-m", "thrusttrack", "run", "quadrotor", "--out", str(out),
-                             "--progress", "always", *extra], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    # (reset in a launcher that then execs the CLI: a preexec_fn would fork the threaded pytest)
+    argv = [sys.executable, "-u", "-m", "thrusttrack", "run", "quadrotor", "--out", str(out), "--progress", "always",
+            *extra]
+    launch = "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); os.execv(sys.argv[1], sys.argv[1:])"
+    proc = subprocess.Popen([sys.executable, "-c", launch, *argv], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     seen = ""
     try:
         deadline = time.monotonic() + 240
