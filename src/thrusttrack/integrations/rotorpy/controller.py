@@ -320,19 +320,25 @@ class RotorPyController:
             if not first:   # the states advanced to t; the command is not taken
                 self._carry = np.concatenate([carry_new[:n_ext], carry[n_ext:]])
             raise FloatingPointError(f"thrusttrack law returned a non-finite command at t = {t:g} s (τ = {tau}, ü = {udd})")
+        return self._taken(t, T_meas, carry_new, speed, thrusts, clipped[0],
+                           so3.to_quaternion(Rd.reshape(3, 3), order="xyzw"), cmd_w, P[1].copy(), cmd_acc)
+
+    def _taken(self, t, T_meas, carry_new, speed, thrusts, clipped, cmd_q, cmd_w, cmd_v, cmd_acc) -> dict:
+        """The command of a clean call is taken: the controller's states and counters advance,
+        and RotorPy's control dict is returned (both call paths)."""
         self._carry = carry_new
         self._T_meas_prev = T_meas if self.thrust_feedback else None
         self.stats.calls += 1
-        self.stats.saturated += int(clipped[0])
+        self.stats.saturated += int(clipped)
         self.t_prev = t
         wrench = self.f_to_TM @ thrusts
         return {"cmd_motor_speeds": speed,
                 "cmd_motor_thrusts": thrusts,
                 "cmd_thrust": float(wrench[0]),
                 "cmd_moment": wrench[1:],
-                "cmd_q": so3.to_quaternion(Rd.reshape(3, 3), order="xyzw"),
+                "cmd_q": cmd_q,
                 "cmd_w": cmd_w,
-                "cmd_v": P[1].copy(),
+                "cmd_v": cmd_v,
                 "cmd_acc": cmd_acc}
 
     def _update_c(self, call, t, state, flat_output, first):
@@ -381,20 +387,8 @@ class RotorPyController:
         n = lay.n_rotors
         carry_new, speed, thrusts = out[:k], out[k:k + n], out[k + n:k + 2 * n]
         k += 2 * n
-        self._carry = carry_new
-        self._T_meas_prev = T_meas if self.thrust_feedback else None
-        self.stats.calls += 1
-        self.stats.saturated += int(out[k + 15])
-        self.t_prev = t
-        wrench = self.f_to_TM @ thrusts
-        return {"cmd_motor_speeds": speed,
-                "cmd_motor_thrusts": thrusts,
-                "cmd_thrust": float(wrench[0]),
-                "cmd_moment": wrench[1:],
-                "cmd_q": quaternion_xyzw(out[k:k + 9].tolist()),
-                "cmd_w": out[k + 9:k + 12],
-                "cmd_v": cmd_v,
-                "cmd_acc": out[k + 12:k + 15]}
+        return self._taken(t, T_meas, carry_new, speed, thrusts, out[k + 15], quaternion_xyzw(out[k:k + 9].tolist()),
+                           out[k + 9:k + 12], cmd_v, out[k + 12:k + 15])
 
 
 _NUMBER = (float, int, np.floating, np.integer)
