@@ -220,6 +220,11 @@ def _table(scn, summary: dict, dest: str, wall: float, ran: dict, written=OUTPUT
         if "thrust_min" in sat:
             parts.append(f"thrust at min {100 * sat['thrust_min']:.1f} %, at max {100 * sat['thrust_max']:.1f} %")
         sat_text = "; ".join(parts) + " of the records"
+    elif "rotors" in s:
+        r = s["rotors"]
+        sat_text = (f"mixer active at {100 * r['saturation_fraction']:.1f} % of the control samples; rotor speeds "
+                    f"{r['speed_min_rad_s']:.4g} to {r['speed_max_rad_s']:.4g} rad/s (range "
+                    f"{r['speed_range_rad_s'][0]:g} to {r['speed_range_rad_s'][1]:g})")
     else:
         sat_text = "no actuator limits"
     rows = [
@@ -323,7 +328,8 @@ def _announce(err, name: str, cfg: dict, ran: dict, quiet: bool) -> None:
     sim = cfg["simulation"]
     law = "robust" if "redesign" in cfg["controller"] else "nominal"
     echo(f"thrusttrack: {name}: compiling the closed loop ({law} law, RK4, "
-         + (f"control at {sim['control_rate']:g} Hz" if "control_rate" in sim else "continuous control")
+         + (f"control at {_control_rate(cfg):g} Hz" if _control_rate(cfg) else "continuous control")
+         + (", the rotor plant" if _rotors(cfg) is not None else "")
          + f"; the first run of a new shape compiles for a while, later runs load it from the cache), then "
          f"{ran['steps']:,} steps of dt = {sim['dt']:g} s to t = {ran['t_end']:g} s, {ran['records']:,} records", err)
 
@@ -343,7 +349,7 @@ def _chosen_outputs(text: str | None, ran: dict, err, quiet: bool) -> tuple[str,
                                  "(scenario.toml is always written)", text)
         chosen = {f for k in kinds for f in OUTPUT_KINDS[k]}
         return tuple(f for f in OUTPUT_FILES if f in chosen or f == "scenario.toml")
-    csv_bytes = output_bytes(ran["records"])["timeseries.csv"]
+    csv_bytes = output_bytes(ran["records"], ran["columns"])["timeseries.csv"]
     if csv_bytes <= CSV_DEFAULT_MAX_BYTES:
         return OUTPUT_FILES
     if not quiet:
@@ -359,7 +365,7 @@ def _check_space(dest: str, files, ran: dict) -> dict:
     from .outputs import check_space
     from .runsize import output_bytes
 
-    sizes = {f: b for f, b in output_bytes(ran["records"]).items() if f in files}
+    sizes = {f: b for f, b in output_bytes(ran["records"], ran["columns"]).items() if f in files}
     check_space(dest, sizes)
     return sizes
 
@@ -373,16 +379,41 @@ def _say_writing(err, dest: str, sizes: dict, quiet: bool) -> None:
     echo(f"thrusttrack: writing {', '.join(f'{f} (up to {size_text(b)})' for f, b in sizes.items())} to {dest}", err)
 
 
+def _rotors(cfg: dict) -> dict | None:
+    """The scenario's [plant.rotors] (the rotor plant), or None (the rigid-body plant)."""
+    return cfg.get("plant", {}).get("rotors")
+
+
+def _control_rate(cfg: dict):
+    """The rate the controller is sampled at (None: continuous): the rotor plant's
+    plant.rotors.sample_rate, else simulation.control_rate."""
+    r = _rotors(cfg)
+    return r["sample_rate"] if r is not None else cfg["simulation"].get("control_rate")
+
+
+def _rotor_summary(result, cfg: dict, plant) -> dict:
+    """summary.json's "rotors" of a rotor-plant run: the mixer's saturation, the rotor speeds."""
+    speeds = result.meta["rotor_speeds"]
+    mn = cfg["plant"].get("mocap_noise")
+    return {"saturation_fraction": result.meta["rotor_saturation"],
+            "speed_min_rad_s": float(speeds.min()), "speed_max_rad_s": float(speeds.max()),
+            "speed_range_rad_s": [float(plant.params.speed_min), float(plant.params.speed_max)],
+            "mocap_noise": bool(mn is not None and mn["enabled"]),
+            "noise_seed": int(mn["seed"]) if mn is not None and mn["enabled"] else None}
+
+
 def _ran(scn) -> dict:
     """What the run will integrate; a run whose records cannot fit in memory is bad input
     (``simulation.t_final``), found before anything is compiled."""
     from .errors import ParameterError
-    from .runsize import check_run_size, plan
+    from .runsize import CSV_COLUMNS, check_run_size, plan
     from .scenarios import ScenarioError
     from .scenarios.schema import bare_message
 
     s = scn.config["simulation"]
-    ran = plan(s["t_final"], s["dt"], s.get("control_rate"), s["record_every"])
+    ran = plan(s["t_final"], s["dt"], _control_rate(scn.config), s["record_every"])
+    # the rotor plant's CSV: its rotor speeds and commands besides (RotorParams: 4 rotors, the mixer's)
+    ran["columns"] = CSV_COLUMNS + (8 if _rotors(scn.config) is not None else 0)
     try:
         check_run_size(n_records=ran["n_records"], steps_per_record=ran["steps_per_record"], t0=0.0,
                        t_final=s["t_final"], dt=s["dt"], record_every=s["record_every"])
@@ -402,6 +433,11 @@ def _run(args, out, err) -> int:
     tic = time.perf_counter()
     scn = load(args.scenario, args.overrides, build=False)
     basilisk = args.plant == "basilisk"
+    if basilisk and _rotors(scn.config) is not None:
+        from .errors import ParameterError
+
+        raise ParameterError("--plant", f"basilisk flies the rigid-body plant; {scn.source} has [plant.rotors] "
+                             "(the rotor plant, flown by thrusttrack itself): run it without --plant", args.plant)
     if basilisk:
         try:
             from .integrations.basilisk import run_scenario as run_in_basilisk
@@ -446,9 +482,13 @@ def _run_and_write(args, out, err, scn, basilisk, dest, ran, bar, figures, tic, 
         bar.close()
     if result.ok:
         ran = dict(ran, t_end=float(result.t[-1]))
-    summary = {"scenario": scn.name, "source": scn.source, "overrides": list(scn.overrides), "plant": args.plant,
+    rotors = _rotors(scn.config) is not None
+    summary = {"scenario": scn.name, "source": scn.source, "overrides": list(scn.overrides),
+               "plant": "rotors" if rotors else args.plant,
                "thrusttrack_version": __version__, **result.summary(),
                "steps": ran["steps"], "initial_state": _initial_state(result)}
+    if rotors:
+        summary["rotors"] = _rotor_summary(result, scn.config, scn.build().plant)
     title = (f"{scn.name} (Basilisk)" if basilisk else scn.name) + ("" if result.ok else f": {result.status.name}")
     _say_writing(err, dest, sizes, args.quiet)
     _write_outputs(dest, scn.to_toml(), result, summary, title, figures, files)

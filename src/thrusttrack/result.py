@@ -17,12 +17,13 @@ __all__ = ["SimResult", "monotone_violation", "jsonable", "CSV_UNITS"]
 _SERIES = ("t", "p", "v", "R", "w", "u", "u_dot", "thrust", "torque", "torque_cmd", "thrust_ddot",
            "V", "W", "heading_error", "V_heading", "p_d", "v_d", "delta", "delta_w")
 _OPTIONAL = ("d_hat", "dw_hat", "g_d")  # d_hat, dw_hat: with a disturbance observer; g_d: recorded by simulate
+ROTOR_SERIES = ("rotor_speeds", "rotor_cmd")  # (N, n) rad/s in meta: a rotor-plant run's (exported, numbered 1..n)
 # the unit of each series in timeseries.csv's header (ASCII; "1": dimensionless; V in N^2 with the unit time
 # constant of docs/derivation.md section 7.7)
 CSV_UNITS = {"t": "s", "p": "m", "v": "m/s", "R": "1", "w": "rad/s", "u": "N", "u_dot": "N/s", "thrust": "N",
              "torque": "N*m", "torque_cmd": "N*m", "thrust_ddot": "N/s^2", "V": "N^2", "W": "N^2/s", "heading_error": "rad",
              "V_heading": "-", "p_d": "m", "v_d": "m/s", "delta": "N", "delta_w": "N*m", "d_hat": "N", "dw_hat": "N*m",
-             "g_d": "N"}
+             "g_d": "N", "rotor_speeds": "rad/s", "rotor_cmd": "rad/s"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -198,8 +199,15 @@ class SimResult:
         out.update({k: getattr(self, k) for k in _OPTIONAL if getattr(self, k) is not None})
         return out
 
+    def exported(self) -> dict[str, np.ndarray]:
+        """The series the files hold: :meth:`arrays`, and a rotor-plant run's rotor speeds
+        and commands (``meta``, :data:`ROTOR_SERIES`)."""
+        out = self.arrays()
+        out.update({k: np.asarray(self.meta[k]) for k in ROTOR_SERIES if k in self.meta})
+        return out
+
     def to_npz(self, path) -> None:
-        np.savez_compressed(path, **self.arrays(), status=np.asarray(self.status.name))
+        np.savez_compressed(path, **self.exported(), status=np.asarray(self.status.name))
 
     def to_csv(self, path) -> None:
         """One column per scalar series, one row per record, each number as Python's
@@ -209,10 +217,13 @@ class SimResult:
         of docs/derivation.md §7.7)."""
         names: list[str] = []
         cols: list[np.ndarray] = []
-        for k, a in self.arrays().items():
+        for k, a in self.exported().items():
             a = np.asarray(a, dtype=float)
             unit = f" [{CSV_UNITS[k]}]"
-            if a.ndim == 1:
+            if k in ROTOR_SERIES:   # rotor_speeds_1 … rotor_speeds_n
+                names += [f"{k}_{i + 1}{unit}" for i in range(a.shape[1])]
+                cols.append(a)
+            elif a.ndim == 1:
                 names.append(k + unit)
                 cols.append(a[:, None])
             elif a.ndim == 2:

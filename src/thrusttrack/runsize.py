@@ -60,12 +60,13 @@ FIGURE_BYTES = 1_000_000  # an allowance per PNG (they are 0.1–0.4 MB at 150 d
 SMALL_BYTES = 100_000     # summary.json, scenario.toml
 
 
-def output_bytes(records: int) -> dict:
+def output_bytes(records: int, columns: int = CSV_COLUMNS) -> dict:
     """An upper bound of the size of each file ``thrusttrack run`` writes for ``records``
     stored samples (bytes): the CSV at its longest numbers, the NPZ uncompressed (it is
-    compressed: typically half of that; the CSV typically two thirds)."""
-    n = int(records)
-    return {"timeseries.npz": n * CSV_COLUMNS * 8 + 10_000, "timeseries.csv": n * CSV_COLUMNS * CSV_NUMBER_BYTES + 1_000,
+    compressed: typically half of that; the CSV typically two thirds). ``columns``: the
+    CSV's scalar columns (a rotor-plant run has 2 per rotor more: its speeds and commands)."""
+    n, c = int(records), int(columns)
+    return {"timeseries.npz": n * c * 8 + 10_000, "timeseries.csv": n * c * CSV_NUMBER_BYTES + 1_000,
             "path3d.png": FIGURE_BYTES, "histories.png": FIGURE_BYTES, "summary.json": SMALL_BYTES,
             "scenario.toml": SMALL_BYTES}
 

@@ -164,13 +164,15 @@ def _initial_state(ini: dict, traj) -> State:
 
 def build_setup(cfg: dict):
     """The :class:`~thrusttrack.scenarios.Setup` of a resolved scenario ``cfg``."""
-    veh, frc, ctl = cfg["vehicle"], cfg["forces"], cfg["controller"]
+    veh, frc = cfg["vehicle"], cfg["forces"]
     with _section("vehicle"):
         body = RigidBody(veh["mass"], veh["inertia"], veh["thrust_axis"])
     forces = _forces(frc["gravity"], frc["linear_drag"], frc["quadratic_drag"])
     traj = _trajectory(cfg["reference"])
 
     truth = cfg.get("plant", {})
+    if "rotors" in truth:
+        return _rotor_setup(cfg, body, forces, traj)
     if "mass" in truth or "inertia" in truth:
         with _section("plant"):
             pbody = RigidBody(truth.get("mass", veh["mass"]), truth.get("inertia", veh["inertia"]), veh["thrust_axis"])
@@ -180,16 +182,8 @@ def build_setup(cfg: dict):
     pforces = _forces(truth.get("gravity", frc["gravity"]), truth.get("linear_drag", frc["linear_drag"]), pq)
     dist = _disturbance(cfg, pq)
 
-    heading = None
-    if "heading" in ctl:
-        with _section("controller.heading"):
-            heading = Heading(kphi=ctl["heading"]["kphi"], ks=ctl["heading"]["ks"])
     lim = cfg.get("limits", {})
-    with _section("controller"):
-        controller = Backstepping(body, traj, forces=forces, kp=ctl["kp"], kd=ctl["kd"], k1=ctl["k1"], k2=ctl["k2"],
-                                  Q=ctl.get("Q"), redesign=_redesign(ctl, dist), heading=heading,
-                                  rate_damping=ctl["rate_damping"], heading_axis=ctl.get("heading_axis"),
-                                  observer=_observer(ctl, lim))
+    controller = _controller(cfg, body, forces, traj, dist, lim)
 
     # Always a Limits object (no [limits]: unbounded, ±inf), so that bounded and unbounded
     # runs of one vehicle have one pytree structure and share one compiled program.
@@ -206,6 +200,31 @@ def build_setup(cfg: dict):
     if "governor" in cfg:
         controller, governor, sim["ext0"] = _governed(cfg, controller, limits, state0)
     return Setup(controller, plant, state0, sim, governor)
+
+
+def _controller(cfg, body, forces, traj, dist, lim):
+    ctl = cfg["controller"]
+    heading = None
+    if "heading" in ctl:
+        with _section("controller.heading"):
+            heading = Heading(kphi=ctl["heading"]["kphi"], ks=ctl["heading"]["ks"])
+    with _section("controller"):
+        return Backstepping(body, traj, forces=forces, kp=ctl["kp"], kd=ctl["kd"], k1=ctl["k1"], k2=ctl["k2"],
+                            Q=ctl.get("Q"), redesign=_redesign(ctl, dist), heading=heading,
+                            rate_damping=ctl["rate_damping"], heading_axis=ctl.get("heading_axis"),
+                            observer=_observer(ctl, lim))
+
+
+def _rotor_setup(cfg, body, forces, traj):
+    """A scenario with [plant.rotors] (the schema refused [limits], [disturbance], [governor]
+    and the rigid-body plant's keys): the scenario's controller flown on the rotor plant."""
+    from .rotor_build import build_rotors
+
+    controller = _controller(cfg, body, forces, traj, None, {})
+    plant, run = build_rotors(cfg, controller)
+    s = cfg["simulation"]
+    sim = dict(t_final=s["t_final"], dt=s["dt"], record_every=s["record_every"])
+    return Setup(controller, plant, _initial_state(cfg["initial"], traj), sim, None, run)
 
 
 def _governed(cfg, controller, limits, state0):

@@ -21,7 +21,7 @@ from .tomlio import apply_overrides, dumps, parse_override
 __all__ = ["Scenario", "Setup", "load", "loads", "builtin_names", "builtin_text"]
 
 BUILTINS = ("quadrotor", "nanosat", "nanosat-bounded", "nanosat-guaranteed", "quadrotor-hover", "quadrotor-guaranteed",
-            "crazyflie")
+            "crazyflie", "crazyflie-rotors")
 
 
 def builtin_names() -> tuple[str, ...]:
@@ -86,6 +86,8 @@ class Scenario:
         setup = self.build()
         extra = {} if backend is None else {"backend": backend}
         try:
+            if setup.rotors is not None:
+                return _simulate_rotors(setup, progress, backend)
             return simulate(setup.controller, setup.state0, plant=setup.plant, progress=progress, **setup.sim, **extra)
         except ScenarioError:
             raise
@@ -98,6 +100,21 @@ class Scenario:
         ``--set`` that touched ``key`` (or one of the ``related`` keys that cause the error) if one did."""
         texts = list(self.overrides)
         return _label(self.source, key, texts, [parse_override(o) for o in texts], related)
+
+
+def _simulate_rotors(setup: Setup, progress, backend):
+    """A [plant.rotors] scenario's run: :func:`thrusttrack.rotors.simulate_rotors` of the
+    setup's objects (one compiled call: ``progress(fraction)`` is told its end)."""
+    from ..rotors.loop import simulate_rotors
+
+    if backend is not None:
+        raise ParameterError("backend", "the rotor plant ([plant.rotors]) runs its own compiled loop "
+                             "(thrusttrack.rotors.simulate_rotors), which takes no backend", backend)
+    res = simulate_rotors(setup.rotors.control, setup.controller.trajectory, setup.plant, setup.state0,
+                          seed=setup.rotors.seed, **setup.sim)
+    if progress is not None:
+        progress(1.0)
+    return res
 
 
 def load(name_or_path, overrides=(), *, build: bool = True) -> Scenario:

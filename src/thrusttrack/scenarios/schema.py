@@ -516,7 +516,11 @@ def _post_observer(t: dict):
         raise ScenarioError("controller.observer", "the guaranteed mode ([governor]) does not cover the observer (its "
                             "certificate bounds the law without one): set controller.observer.enabled = false")
     sim = t["simulation"]
-    if "control_rate" in sim:
+    rotors = t.get("plant", {}).get("rotors")
+    if rotors is not None:
+        rate = rotors["sample_rate"]
+        h, what = 1.0 / rate, f"the control period 1/plant.rotors.sample_rate = {1.0 / rate:g} s"
+    elif "control_rate" in sim:
         h, what = 1.0 / sim["control_rate"], f"the control period 1/simulation.control_rate = {1.0 / sim['control_rate']:g} s"
     else:
         h, what = sim["dt"], f"simulation.dt = {sim['dt']:g} s"
@@ -526,7 +530,135 @@ def _post_observer(t: dict):
                                 f"{what} (the discrete observer pole 1 − L·h must stay in (0, 1))", obs[key])
 
 
-SCHEMA = Table(doc="a thrusttrack scenario", post=_post_observer, fields={
+ROTOR_VEHICLES = ("crazyflie", "crazyfliebrushless", "hummingbird")   # = thrusttrack.rotors.params.VEHICLES (no JAX here)
+# the [plant.rotors] keys that must be given when plant.rotors.params is absent
+ROTOR_REQUIRED = ("mass", "inertia", "rotor_pos", "rotor_dir", "k_eta", "k_m", "tau_m", "speed_max")
+ROTOR_GRAVITY = 9.81   # RotorPy's Multirotor.g (thrusttrack.rotors.params.GRAVITY), m/s²
+
+
+def _post_rotor_table(t: dict):
+    if "params" not in t:
+        for key in ROTOR_REQUIRED:
+            if key not in t:
+                raise ScenarioError(f"plant.rotors.{key}", "is required without plant.rotors.params (one of "
+                                    + ", ".join(f'"{v}"' for v in ROTOR_VEHICLES) + "): give the vehicle's "
+                                    + ", ".join(ROTOR_REQUIRED))
+    if "rotor_dir" in t:
+        if not all(d in (-1.0, 1.0) for d in t["rotor_dir"]):
+            raise ScenarioError("plant.rotors.rotor_dir", "must hold +1 or -1 per rotor (the spin direction)", t["rotor_dir"])
+        if "rotor_pos" in t and len(t["rotor_dir"]) != len(t["rotor_pos"]):
+            raise ScenarioError("plant.rotors.rotor_dir", f"must have one entry per row of plant.rotors.rotor_pos "
+                                f"({len(t['rotor_pos'])})", t["rotor_dir"])
+    if "speed_min" in t and "speed_max" in t and not t["speed_min"] < t["speed_max"]:
+        raise ScenarioError("plant.rotors.speed_min", f"must be < plant.rotors.speed_max = {t['speed_max']:g} rad/s",
+                            t["speed_min"])
+
+
+def _post_mocap(t: dict):
+    if not t["seed"] < 2**32:
+        raise ScenarioError("plant.mocap_noise.seed", "must be an integer in [0, 2**32)", t["seed"])
+
+
+_NOT_ROTORS = {   # keys the rotor plant cannot honour, and why
+    "governor": "the guaranteed mode certifies the rigid-body plant's [limits]; the rotor plant is limited by its "
+                "rotor speeds (plant.rotors.speed_min, speed_max) through the mixer, which it does not certify: "
+                "remove [governor] or [plant.rotors]",
+    "limits": "the rotor plant's limits are its rotor speed range (plant.rotors.speed_min, speed_max), applied by "
+              "the mixer: remove [limits]",
+    "disturbance": "the rotor plant takes a constant wind (plant.rotors.wind) and no other unknown force or "
+                   "torque: remove [disturbance]",
+}
+
+
+def _post_rotors(t: dict):
+    """[plant.rotors] against the other keys: what the rotor plant cannot honour is refused
+    with the reason; the controller's model ([vehicle], [forces]) must not contradict it."""
+    plant = t.get("plant", {})
+    if "rotors" not in plant:
+        if "mocap_noise" in plant:
+            raise ScenarioError("plant.mocap_noise", "needs [plant.rotors]: the motion-capture noise is the rotor "
+                                "plant's (the rigid-body plant feeds the controller the exact state)")
+        return
+    for key, why in _NOT_ROTORS.items():
+        if key in t:
+            raise ScenarioError(key, f"cannot be used with [plant.rotors]: {why}")
+    for key in ("mass", "inertia", "gravity", "linear_drag", "quadratic_drag"):
+        if key in plant:
+            raise ScenarioError(f"plant.{key}", "cannot be given with [plant.rotors]: the rotor parameters are the "
+                                "plant (plant.rotors.mass, inertia, k_d, k_z, c_d, …)")
+    r, veh, sim = plant["rotors"], t["vehicle"], t["simulation"]
+    e = veh["thrust_axis"]
+    if not (e[0] == 0.0 and e[1] == 0.0 and e[2] > 0.0):
+        raise ScenarioError("vehicle.thrust_axis", "must be [0, 0, 1] with [plant.rotors] (the rotors thrust along "
+                            "body z)", e)
+    for key in ("mass", "inertia"):
+        if key in r and not np.array_equal(_as_matrix(veh[key]), _as_matrix(r[key])):
+            raise ScenarioError(f"vehicle.{key}", f"must equal plant.rotors.{key} = {r[key]} (the controller's "
+                                "model of the rotor vehicle; a model error is not a rotor-plant option)", veh[key])
+    if t["forces"]["gravity"] != ROTOR_GRAVITY:
+        raise ScenarioError("forces.gravity", f"must be {ROTOR_GRAVITY:g} m/s² with [plant.rotors] (RotorPy's g, the "
+                            "rotor plant's)", t["forces"]["gravity"])
+    rate = r["sample_rate"]
+    if "control_rate" in sim and sim["control_rate"] != rate:
+        raise ScenarioError("simulation.control_rate", f"must be absent or equal plant.rotors.sample_rate = {rate:g} Hz "
+                            "(the rotor plant's controller runs at plant.rotors.sample_rate)", sim["control_rate"])
+    ratio = 1.0 / (rate * sim["dt"])
+    if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-6 * ratio:
+        raise ScenarioError("simulation.dt", f"the control period 1/plant.rotors.sample_rate = {1.0 / rate:g} s must be "
+                            f"a whole number ≥ 1 of steps dt (1/(sample_rate·dt) = {ratio:.6g})", sim["dt"])
+
+
+def _as_matrix(x) -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    return np.diag(a) if a.ndim == 1 else a
+
+
+def _post_top(t: dict):
+    _post_rotors(t)
+    _post_observer(t)
+
+
+ROTORS = Table(default=OPTIONAL, post=_post_rotor_table,
+               doc="the rotor-level plant (docs/rotors.md): RotorPy's Multirotor equations, flown by the "
+                   "RotorPy adapter's controller step (lag compensation, mixer) at sample_rate; "
+                   "the vehicle is RotorPy's (params) or given key by key (keys given with params replace its values)",
+               fields={
+    "params": Choice(options=ROTOR_VEHICLES, default=OPTIONAL,
+                     doc="RotorPy's parameter dict rotorpy.vehicles.<name>_params (needs the rotorpy extra)"),
+    "mass": Number(default=OPTIONAL, doc="mass", **_MASS),
+    "inertia": SPDMatrix(units="kg·m²", default=OPTIONAL, doc="inertia (body frame)"),
+    "rotor_pos": Rows(units="m", default=OPTIONAL, doc="one row per rotor: its hub from the centre of mass (body)"),
+    "rotor_dir": NumberList(default=OPTIONAL, doc="+1 or -1 per rotor: the yaw moment +k_m Ω² or −k_m Ω²"),
+    "k_eta": Number(units="N/(rad/s)²", lo=0.0, lo_open=True, default=OPTIONAL, doc="rotor thrust k_η Ω²"),
+    "k_m": Number(units="N·m/(rad/s)²", lo=0.0, default=OPTIONAL, doc="rotor yaw moment k_m Ω²"),
+    "k_d": Number(units="N/(m/s)/(rad/s)", lo=0.0, default=OPTIONAL, doc="rotor drag in the rotor plane (absent: 0)"),
+    "k_z": Number(units="N/(m/s)/(rad/s)", lo=0.0, default=OPTIONAL, doc="rotor drag along the rotor axis (absent: 0)"),
+    "k_h": Number(units="N/(m/s)²", lo=0.0, default=OPTIONAL, doc="translational lift (absent: 0)"),
+    "k_flap": Number(units="N·m/(m/s)/(rad/s)", lo=0.0, default=OPTIONAL, doc="flapping moment (absent: 0)"),
+    "c_d": Vector(units="N/(m/s)²", lo=0.0, scalar_ok=True, default=OPTIONAL,
+                  doc="parasitic drag per body axis (absent: 0)"),
+    "tau_m": Number(units="s", lo=0.0, lo_open=True, default=OPTIONAL, doc="the motor's first-order lag"),
+    "speed_min": Number(units="rad/s", lo=0.0, default=OPTIONAL, doc="lowest rotor speed (absent: 0)"),
+    "speed_max": Number(units="rad/s", lo=0.0, lo_open=True, default=OPTIONAL, doc="highest rotor speed"),
+    "wind": _vec3("m/s", "constant wind (world), through the airspeed of the drag terms", default=[0.0, 0.0, 0.0]),
+    "sample_rate": Number(units="Hz", lo=0.0, lo_open=True, default=100.0,
+                          doc="the controller's rate (RotorPy's sim_rate); 1/(sample_rate·dt) must be whole"),
+    "lag_compensation": Flag(default=True, doc="command T + τ_m Ṫ and τ + τ_m τ̇ (the adapter's motor-lag compensation)"),
+})
+
+MOCAP_NOISE = Table(default=OPTIONAL, post=_post_mocap,
+                    doc="RotorPy's motion-capture noise on what the rotor plant's controller measures (needs "
+                        "[plant.rotors]); densities per axis, defaults RotorPy's MotionCapture's", fields={
+    "enabled": Flag(default=True, doc="false: the controller measures the exact state"),
+    "pos": Vector(units="m/√Hz", lo=0.0, scalar_ok=True, default=0.0005, doc="position noise density"),
+    "vel": Vector(units="m/s/√Hz", lo=0.0, scalar_ok=True, default=0.005, doc="velocity noise density"),
+    "att": Vector(units="rad/√Hz", lo=0.0, scalar_ok=True, default=0.0005, doc="attitude noise density"),
+    "rate": Vector(units="rad/s/√Hz", lo=0.0, scalar_ok=True, default=0.0005, doc="body-rate noise density"),
+    "seed": Integer(lo=0, default=0, doc="the draws' seed, < 2**32 (a sweep gives each case its own)"),
+})
+
+
+SCHEMA = Table(doc="a thrusttrack scenario", post=_post_top, fields={
     "description": Text(default="", doc="one line shown by `thrusttrack scenarios`"),
     "vehicle": Table(doc="the controller's model of the vehicle (and the plant's, unless [plant] overrides)", fields={
         "mass": Number(doc="mass m", **_MASS),
@@ -544,6 +676,8 @@ SCHEMA = Table(doc="a thrusttrack scenario", post=_post_observer, fields={
         "gravity": Number(units="m/s²", lo=0.0, default=OPTIONAL, doc="true gravity"),
         "linear_drag": Vector(units="N·s/m", lo=0.0, scalar_ok=True, default=OPTIONAL, doc="true linear drag"),
         "quadratic_drag": Number(units="N·s²/m²", lo=0.0, default=OPTIONAL, doc="true quadratic drag"),
+        "rotors": ROTORS,
+        "mocap_noise": MOCAP_NOISE,
     }),
     "disturbance": DISTURBANCE,
     "reference": REFERENCE,
