@@ -535,6 +535,9 @@ def _sweep(args, out, err) -> int:
 
         raise ParameterError("--replay", f"must be a case index in [0, {spec.n - 1}]", args.replay)
     scn = load(args.scenario, args.overrides, build=False)
+    from .sweep import check_rotor_spec
+
+    check_rotor_spec(scn, spec)
     if args.replay is not None:
         return _replay(args, out, err, scn, spec)
     if args.scheduler is not None:
@@ -619,6 +622,12 @@ def _sweep_lines(s) -> str:
              f"clip active     {c.get('cases_clipping', 0)} cases; time {q(c, 's')}",
              f"unclipped cmd   outside the limits at {v['torque_steps']} steps (torque), {v['thrust_steps']} (thrust), "
              f"in {v['cases']} cases"]
+    if "rotors" in s:
+        r = s["rotors"]
+        f = r["saturation_fraction"]
+        lines.append(f"rotor plant     mixer active at median {100 * f['median']:.1f} % / 90 % {100 * f['p90']:.1f} % / "
+                     f"max {100 * f['max']:.1f} % of the recorded samples; rotor speeds {r['speed_min_rad_s']:.4g} to "
+                     f"{r['speed_max_rad_s']:.4g} rad/s")
     if "governor" in s:
         g = s["governor"]
         lines.append(f"governor        {g['not_planned']} cases not planned; sigma {q(g['sigma_1_per_s'], '1/s')}")

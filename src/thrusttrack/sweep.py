@@ -55,7 +55,8 @@ from .outputs import atomic_file
 from .plant import Limits, Plant
 from .simulate import RunSpec
 
-__all__ = ["SweepSpec", "SweepResult", "sample_case", "case_scenario", "run_sweep", "replay", "load_results"]
+__all__ = ["SweepSpec", "SweepResult", "sample_case", "case_scenario", "run_sweep", "replay", "load_results",
+           "noise_seed", "check_rotor_spec"]
 
 FIELDS = ("final_error", "max_error_late", "min_u", "final_u", "frac_u_min", "frac_u_max", "ends_at_limit",
           "nonfinite", "t_fail", "final_V", "tilt0_deg", "angle0_deg", "pos0_error", "rate0",
@@ -65,6 +66,10 @@ FIELDS = ("final_error", "max_error_late", "min_u", "final_u", "frac_u_min", "fr
           # the guaranteed mode (nan / False otherwise)
           "governed", "planned", "sigma", "u0", "level")
 MAX_RECORDS = 200
+# a rotor-plant sweep's ([plant.rotors]) rows besides: the fraction of the recorded control samples at
+# which the mixer changed the command, and the rotor speeds' range over the records (rad/s)
+ROTOR_FIELDS = ("rotor_saturation", "rotor_speed_min", "rotor_speed_max", "noise_seed")
+NOISE_STREAM = 1   # case i's mocap noise seed: default_rng([seed, i, NOISE_STREAM]), apart from its state's draws
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,6 +155,21 @@ def sample_case(setup, spec: SweepSpec, i: int):
     return State(p, v, np.asarray(R), w), dist
 
 
+def noise_seed(spec: SweepSpec, i: int) -> int:
+    """Case ``i``'s motion-capture noise seed on the rotor plant, in [0, 2³²): a pure function
+    of (seed, i), drawn from its own stream so the case's state draws do not depend on it."""
+    return int(np.random.default_rng([spec.seed, int(i), NOISE_STREAM]).integers(0, 2**32))
+
+
+def check_rotor_spec(scenario, spec: SweepSpec) -> None:
+    """A rotor-plant scenario ([plant.rotors]) takes no --disturbance (its plant has no unknown
+    force but the wind); checked before anything is written."""
+    if scenario.config.get("plant", {}).get("rotors") is not None and spec.disturbance > 0:
+        raise ParameterError("--disturbance", f"{scenario.source} has [plant.rotors]: the rotor plant takes a constant "
+                             "wind (plant.rotors.wind), not a random unknown force; sweep with --disturbance 0",
+                             spec.disturbance)
+
+
 def _plant_for(plant: Plant, dist):
     if dist is None:
         return plant
@@ -160,7 +180,8 @@ def _plant_for(plant: Plant, dist):
 def _record_every(setup) -> int:
     """Records per run kept to ≤ MAX_RECORDS (the rows need the series, not every step)."""
     sim = dict(setup.sim)
-    spec = RunSpec.make(0.0, float(sim["t_final"]), float(sim["dt"]), sim.get("control_rate"), 1)
+    rate = setup.rotors.control.sample_rate if setup.rotors is not None else sim.get("control_rate")
+    spec = RunSpec.make(0.0, float(sim["t_final"]), float(sim["dt"]), rate, 1)
     return max(1, -(-spec.n_records // MAX_RECORDS))
 
 
@@ -178,6 +199,8 @@ def _tilt_deg(params, traj, state):
 def run_chunk(setup, spec: SweepSpec, k: int, timing: dict | None = None) -> dict:
     """Run chunk ``k`` (cases k·chunk … ) batched; returns its summary rows (numpy).
     ``timing``: a dict whose "compile" and "simulate" seconds are increased by the batch's."""
+    if setup.rotors is not None:
+        return _rotor_chunk(setup, spec, k, timing)
     lo = k * spec.chunk
     idx = np.arange(lo, lo + spec.chunk)
     real = idx < spec.n
@@ -256,6 +279,56 @@ def run_chunk(setup, spec: SweepSpec, k: int, timing: dict | None = None) -> dic
         for f in _RUN_FIELDS:
             rows[f] = _unflown(rows[f], planned)
         rows["nonfinite"] = rows["nonfinite"] & planned
+    return {k_: (v[real] if k_ != "index" else v) for k_, v in rows.items()}
+
+
+def _rotor_chunk(setup, spec: SweepSpec, k: int, timing: dict | None) -> dict:
+    """:func:`run_chunk` on the rotor plant: :func:`thrusttrack.rotors.simulate_rotors_batch`,
+    one noise seed per case (:func:`noise_seed`). The rows as on the rigid-body plant, with
+    no thrust or torque limits (the mixer's saturation is ``rotor_saturation``; ``clip_time``
+    is the time it is active, over the records)."""
+    from .rotors.loop import simulate_rotors_batch
+
+    lo = k * spec.chunk
+    idx = np.arange(lo, lo + spec.chunk)
+    real = idx < spec.n
+    ids = [int(i) if r else lo for i, r in zip(idx, real)]    # pad with case lo
+    cases = [sample_case(setup, spec, i) for i in ids]
+    seeds = [noise_seed(spec, i) for i in ids]
+    ctrl, sim, rr = setup.controller, dict(setup.sim), setup.rotors
+    t_final = float(sim["t_final"])
+    every = _record_every(setup)
+    recs, alive, t_fail, ct, rt = simulate_rotors_batch(rr.control, ctrl.trajectory, setup.plant, [c[0] for c in cases],
+                                                        t_final=t_final, dt=float(sim["dt"]), seeds=seeds,
+                                                        summary_only=False, record_every=every)
+    if timing is not None:
+        timing["compile"] = timing.get("compile", 0.0) + ct
+        timing["simulate"] = timing.get("simulate", 0.0) + rt
+    B = len(cases)
+    err = np.linalg.norm(recs["p"] - recs["p_d"], axis=-1)
+    late = recs["t"][0] >= 0.8 * t_final
+    u, sm = recs["u"], recs["summary"]
+    clipped = recs["clipped"]
+    zeros = np.zeros(B, dtype=np.int64)
+    rows = {
+        "index": idx[real], "final_error": err[:, -1], "max_error_late": np.max(err[:, late], axis=1),
+        "min_u": np.min(u, axis=1), "final_u": u[:, -1], "frac_u_min": np.zeros(B), "frac_u_max": np.zeros(B),
+        "ends_at_limit": np.zeros(B, dtype=bool), "nonfinite": ~np.asarray(alive), "t_fail": np.asarray(t_fail),
+        "final_V": recs["V"][:, -1], **_initial_rows(setup, cases, ctrl.trajectory),
+        "settle_time": np.asarray(sm["settle_time_s"], dtype=float),
+        "rms_error": np.asarray(sm["rms_position_error_m"], dtype=float),
+        "clip_time": np.sum(clipped, axis=1) * every / rr.control.sample_rate,
+        "torque_violation_steps": zeros, "thrust_violation_steps": zeros.copy(),
+        "peak_torque_cmd": np.max(np.abs(recs["torque_cmd"]), axis=(1, 2)),
+        "u_lo": np.min(u, axis=1), "u_hi": np.max(u, axis=1),
+        "V_initial": np.asarray(sm["V_initial"], dtype=float), "V_max": np.max(recs["V"], axis=1),
+        "governed": np.zeros(B, dtype=bool), "planned": np.zeros(B, dtype=bool),
+        "sigma": np.full(B, np.nan), "u0": np.full(B, np.nan), "level": np.full(B, np.nan),
+        "rotor_saturation": np.mean(clipped, axis=1),
+        "rotor_speed_min": np.min(recs["rotor_speeds"], axis=(1, 2)),
+        "rotor_speed_max": np.max(recs["rotor_speeds"], axis=(1, 2)),
+        "noise_seed": np.asarray(seeds, dtype=np.int64),
+    }
     return {k_: (v[real] if k_ != "index" else v) for k_, v in rows.items()}
 
 
@@ -411,6 +484,10 @@ class SweepResult:
                        "min_u_N": float(r["min_u"][i]), "nonfinite": bool(r["nonfinite"][i])} for i in order],
             "spec": dataclasses.asdict(self.spec),
         }
+        if "rotor_saturation" in r:   # the rotor plant ([plant.rotors])
+            out["rotors"] = {"saturation_fraction": _quantiles(r["rotor_saturation"]),
+                             "speed_min_rad_s": float(np.min(r["rotor_speed_min"])),
+                             "speed_max_rad_s": float(np.max(r["rotor_speed_max"]))}
         if self.mode == "guaranteed":
             ok = r["planned"]
             out["governor"] = {
@@ -436,8 +513,10 @@ def load_results(out_dir: str, spec: SweepSpec) -> SweepResult:
     parts = []
     for k in range(spec.n_chunks):
         with np.load(_chunk_path(out_dir, k)) as z:
-            parts.append({f: z[f] for f in ("index",) + FIELDS})
-    rows = {f: np.concatenate([p[f] for p in parts]) for f in ("index",) + FIELDS}
+            parts.append({f: z[f] for f in ("index",) + FIELDS + ROTOR_FIELDS if f in z.files})
+    # a rotor-plant sweep's rows besides FIELDS, when every chunk holds them
+    extra = tuple(f for f in ROTOR_FIELDS if all(f in p for p in parts))
+    rows = {f: np.concatenate([p[f] for p in parts]) for f in ("index",) + FIELDS + extra}
     return SweepResult(spec=spec, rows=rows)
 
 
@@ -453,6 +532,7 @@ def run_sweep(scenario, spec: SweepSpec, out_dir: str, progress: Callable[[int, 
     ``"tcp://HOST:PORT"`` or ``"local:N"`` runs them as tasks on a Dask cluster
     (:mod:`thrusttrack.dask_sweep`). The store and the result are the same either way.
     """
+    check_rotor_spec(scenario, spec)
     setup = scenario.build()
     client = cluster = None
     if scheduler is not None:  # connect first: an unreachable scheduler leaves nothing on disk
@@ -596,6 +676,9 @@ def case_scenario(scenario, spec: SweepSpec, i: int):
         d["band_limited"] = {"bound": float(dist.bound), "band": [float(x) for x in np.asarray(dist.band)],
                              "seed": int(dist.seed), "n_modes": int(dist.n_modes), "rms": float(dist.rms),
                              "torque_bound": float(dist.torque_bound)}
+    mn = cfg.get("plant", {}).get("mocap_noise")
+    if mn is not None and "rotors" in cfg["plant"]:   # the case's own noise
+        mn["seed"] = noise_seed(spec, int(i))
     name = f"{scenario.name}-seed{spec.seed}-case{int(i)}"
     source = f"case {int(i)} of the sweep of {scenario.name} (seed {spec.seed})"
     return loads(dumps(cfg), name=name, source=source)
@@ -608,7 +691,12 @@ def replay(scenario, spec: SweepSpec, i: int, **sim_kw):
     ``scenario.toml``); ``sim_kw`` override its simulate() options."""
     from .simulate import simulate
 
-    setup = case_scenario(scenario, spec, i).build()
+    case = case_scenario(scenario, spec, i)
+    setup = case.build()
+    if setup.rotors is not None:
+        if sim_kw:
+            raise ParameterError("sim_kw", "a rotor-plant case is replayed as its scenario runs (no options)", sim_kw)
+        return case.simulate()
     sim = dict(setup.sim)
     sim.update(sim_kw)
     return simulate(setup.controller, setup.state0, plant=setup.plant, **sim)
