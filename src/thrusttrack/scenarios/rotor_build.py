@@ -78,7 +78,7 @@ def build_rotors(cfg: dict, controller):
                 theirs - np.diag(np.diag(theirs))) == 0 else theirs.tolist())
             raise ScenarioError(f"vehicle.{key}", f"must equal the rotor vehicle's {key} = {shown} (plant.rotors."
                                 f"{'params' if key not in r else key}; the controller's model of the rotor vehicle)",
-                                cfg["vehicle"][key])
+                                cfg["vehicle"][key], related=(f"plant.rotors.{key}", "plant.rotors.params"))
     mn = plant_cfg.get("mocap_noise")
     noise = None
     if mn is not None and mn["enabled"]:

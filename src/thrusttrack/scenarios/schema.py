@@ -594,18 +594,21 @@ def _post_rotors(t: dict):
     for key in ("mass", "inertia"):
         if key in r and not np.array_equal(_as_matrix(veh[key]), _as_matrix(r[key])):
             raise ScenarioError(f"vehicle.{key}", f"must equal plant.rotors.{key} = {r[key]} (the controller's "
-                                "model of the rotor vehicle; a model error is not a rotor-plant option)", veh[key])
+                                "model of the rotor vehicle; a model error is not a rotor-plant option)", veh[key],
+                                related=(f"plant.rotors.{key}",))
     if t["forces"]["gravity"] != ROTOR_GRAVITY:
         raise ScenarioError("forces.gravity", f"must be {ROTOR_GRAVITY:g} m/s² with [plant.rotors] (RotorPy's g, the "
                             "rotor plant's)", t["forces"]["gravity"])
     rate = r["sample_rate"]
     if "control_rate" in sim and sim["control_rate"] != rate:
         raise ScenarioError("simulation.control_rate", f"must be absent or equal plant.rotors.sample_rate = {rate:g} Hz "
-                            "(the rotor plant's controller runs at plant.rotors.sample_rate)", sim["control_rate"])
+                            "(the rotor plant's controller runs at plant.rotors.sample_rate)", sim["control_rate"],
+                            related=("plant.rotors.sample_rate",))
     ratio = 1.0 / (rate * sim["dt"])
     if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-6 * ratio:
         raise ScenarioError("simulation.dt", f"the control period 1/plant.rotors.sample_rate = {1.0 / rate:g} s must be "
-                            f"a whole number ≥ 1 of steps dt (1/(sample_rate·dt) = {ratio:.6g})", sim["dt"])
+                            f"a whole number ≥ 1 of steps dt (1/(sample_rate·dt) = {ratio:.6g})", sim["dt"],
+                            related=("plant.rotors.sample_rate",))
 
 
 def _as_matrix(x) -> np.ndarray:
