@@ -183,6 +183,13 @@ def test_cli_refuses_what_the_rotor_plant_cannot_fly(tmp_path, capsys):
     rc, _, err = _run_cli(["run", "crazyflie-rotors", "--plant", "basilisk", "--out", str(tmp_path / "b")], capsys)
     assert rc == 2 and "--plant: basilisk flies the rigid-body plant" in err
     assert not (tmp_path / "b").exists()
+    for cmd in ("compare", "codegen"):
+        rc, _, err = _run_cli([cmd, "crazyflie-rotors", "--out", str(tmp_path / cmd)], capsys)
+        assert rc == 2 and err.strip() == (f"thrusttrack: error: scenario: crazyflie-rotors.toml (built-in) has "
+                                           f"[plant.rotors]: `thrusttrack {cmd}` works on the rigid-body plant (its "
+                                           "[limits] and plant); run or sweep the rotor plant, or remove [plant.rotors] "
+                                           "(got 'crazyflie-rotors')"), err
+        assert not (tmp_path / cmd).exists()
 
 
 @needs_rotorpy

@@ -85,10 +85,14 @@ def test_builtin_initial_states():
 
 
 def test_every_builtin_has_a_description_and_comments():
+    import importlib.util
+
     for name in builtin_names():
         text = builtin_text(name)
         assert text.count("#") > 10  # the chosen values are explained in the file
-        assert load(name).description
+        # crazyflie-rotors is RotorPy's vehicle (plant.rotors.params): it builds with the rotorpy extra
+        build = name != "crazyflie-rotors" or importlib.util.find_spec("rotorpy") is not None
+        assert load(name, build=build).description
 
 
 @pytest.mark.parametrize("name", ["quadrotor", "nanosat", "nanosat-bounded"])

@@ -402,6 +402,17 @@ def _rotor_summary(result, cfg: dict, plant) -> dict:
             "noise_seed": int(mn["seed"]) if mn is not None and mn["enabled"] else None}
 
 
+def _refuse_rotors(scn, command: str) -> None:
+    """``compare`` and ``codegen`` work on the rigid-body plant's objects: a rotor-plant
+    scenario is bad input for them (exit 2), with the reason."""
+    if _rotors(scn.config) is not None:
+        from .errors import ParameterError
+
+        raise ParameterError("scenario", f"{scn.source} has [plant.rotors]: `thrusttrack {command}` works on the "
+                             "rigid-body plant (its [limits] and plant); run or sweep the rotor plant, or remove "
+                             "[plant.rotors]", scn.name)
+
+
 def _ran(scn) -> dict:
     """What the run will integrate; a run whose records cannot fit in memory is bad input
     (``simulation.t_final``), found before anything is compiled."""
@@ -683,6 +694,7 @@ def _compare(args, out, err) -> int:
     tic = time.perf_counter()
     names = parse_controllers(args.controllers)
     scn = load(args.scenario, args.overrides, build=False)
+    _refuse_rotors(scn, "compare")
     dest = args.out or os.path.join("thrusttrack-out", f"{scn.name}-compare"
                                     + (f"-rotorpy-{args.vehicle}" if args.plant == "rotorpy" else ""))
     _prepare(dest, FILES)
@@ -749,6 +761,9 @@ def _add_codegen(sub):
 
 
 def _codegen(args, out, err) -> int:
+    from .scenarios import load
+
+    _refuse_rotors(load(args.scenario, args.overrides, build=False), "codegen")
     if args.target == "crazyflie":
         from .crazyflie.cli import command  # the firmware app (crazyflie/cli.py)
     else:
