@@ -78,7 +78,7 @@ def _needs(argv) -> str | None:
     s = " ".join(argv)
     if "--plant basilisk" in s:
         return "basilisk"
-    if "--plant rotorpy" in s:
+    if "--plant rotorpy" in s or "crazyflie-rotors" in argv:   # the built-in is RotorPy's vehicle
         return "rotorpy"
     if "--scheduler" in s or argv[:1] == ["dask"]:
         return "dask"
