@@ -219,6 +219,8 @@ def test_cli_run_is_simulate_rotors_of_the_same_objects(tmp_path, capsys):
     assert summary["final_position_error_m"] == res.summary()["final_position_error_m"]
     header = (out / "timeseries.csv").read_text().splitlines()[0].split(",")
     assert header[-8:] == [f"rotor_speeds_{i} [rad/s]" for i in range(1, 5)] + [f"rotor_cmd_{i} [rad/s]" for i in range(1, 5)]
+    from thrusttrack import runsize
+    assert len(header) <= runsize.CSV_COLUMNS + 8        # the disk check's bound on the rotor plant (cli._ran)
     # the noise is what moves it: without, another flight
     quiet = simulate_rotors(setup.rotors.control, setup.controller.trajectory, RotorPlant(plant.params), s0, t_final=1.0,
                             dt=0.0005)
