@@ -175,3 +175,30 @@ def test_constant_bias_bound_goes_to_zero(case):
     assert cert.limit == 0.0 and "V2 → 0" in cert.claim and "\n" not in cert.claim
     mass = certify_observed(ctrl, LIMITS, ref, AT_BOUND["mass"], points=POINTS)
     assert mass.limit > 0 and "in the limit" in mass.claim
+
+
+def test_scenario_key_names_a_bad_value(capsys):
+    from thrusttrack import cli
+    base = ["show", "nanosat-guaranteed", "--set", "controller.observer.gain=1.0"]
+    assert cli.main(base + ["--set", "governor.uncertainty.mass=[1.1, 0.9]"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "governor.uncertainty.mass" in err and "0 < lo ≤ 1 ≤ hi" in err and len(err.splitlines()) == 1
+    assert cli.main(base + ["--set", "governor.uncertainty.force=-1"]) == 2
+    assert "governor.uncertainty.force" in capsys.readouterr().err
+    assert cli.main(base) == 2        # the observer in the guaranteed mode without a declared set: still refused
+    assert "without a declared uncertainty ([governor.uncertainty]" in capsys.readouterr().err
+
+
+def test_scenario_with_the_observer_is_certified_and_flies():
+    """nanosat-guaranteed with [controller.observer] and [governor.uncertainty] force = 2 mN: the build
+    picks a σ the observed certificate covers, and the run with a 2 mN constant force keeps the box."""
+    sc = tt.scenarios.load("nanosat-guaranteed", ["controller.observer.gain=1.0", "controller.observer.torque_gain=1.0",
+                                                  "governor.uncertainty.force=2e-3", "simulation.t_final=60"])
+    setup = sc.build() if hasattr(sc, "build") else sc
+    ctrl = setup.controller
+    assert ctrl.params.observer is not None and float(ctrl.trajectory.sigma) < 0.28
+    body = setup.plant.body
+    plant = tt.Plant(body, disturbance=tt.disturbances.Constant(force=(0.0, 2e-3, 0.0)), limits=setup.plant.limits)
+    res = tt.simulate(ctrl, setup.state0, plant=plant, **setup.sim)
+    assert np.abs(np.asarray(res.torque_cmd)).max() <= 0.01
+    assert 0.01 <= np.asarray(res.u).min() and np.asarray(res.u).max() <= 1.0

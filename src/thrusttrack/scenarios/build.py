@@ -218,7 +218,41 @@ def _governed(cfg, controller, limits, state0):
             raise ScenarioError(f"limits.{key}", "is required by the guaranteed mode ([governor]): the bounds it "
                                 "certifies the commands within")
     sig = np.arange(gv["sigma_max"], gv["sigma_min"] - 0.5 * gv["sigma_step"], -gv["sigma_step"])
+    obs = controller.params.observer
     with _section("governor"):
         governor = Governor(limits, sigmas=tuple(float(x) for x in np.round(sig, 12)), u0=gv.get("u0"))
-        plan = governor.plan(controller, state0)
-    return plan.controller, governor, plan.ext0
+        plan = governor.plan(controller if obs is None else controller.with_params(observer=None), state0)
+    if "uncertainty" not in gv:
+        return plan.controller, governor, plan.ext0
+    if obs is None:
+        raise ScenarioError("governor.uncertainty", "is certified with the observer in the loop: enable "
+                            "[controller.observer] (docs/bounded.md §12)")
+    return _observed(gv["uncertainty"], plan, obs, limits, governor, state0), governor, plan.ext0
+
+
+def _observed(un, plan, obs, limits, governor, state0, tries=6):
+    """The plan's start flown with the observer, at the fastest σ (the nominal plan's, then slower ones,
+    ×1/1.5 each, up to ``tries``) that :func:`~thrusttrack.laws.integral.certify_observed` certifies
+    under [governor.uncertainty]; refused (ScenarioError) when none is."""
+    from ..laws.integral import certify_observed
+    from ..laws.uncertainty import Uncertainty
+
+    base = plan.controller.with_params(observer=None)
+    sigmas = [s for s in governor.sigmas if s <= plan.sigma]
+    picked = []
+    for k in range(tries):
+        want = plan.sigma / 1.5 ** k
+        s = min(sigmas, key=lambda x: abs(x - want))
+        if s not in picked:
+            picked.append(s)
+    with _section("governor.uncertainty"):
+        unc = Uncertainty(force=un["force"], torque=un["torque"], mass=tuple(un["mass"]), inertia=tuple(un["inertia"]))
+        for sigma in picked:
+            ref = governor.reference(base, state0, sigma=sigma, u0=float(plan.ext0.u))
+            ctrl = base.with_params(trajectory=ref, observer=obs)
+            cert = certify_observed(ctrl, limits, ref, unc, rate=un["rate"], torque_rate=un["torque_rate"],
+                                    points=governor.points)
+            if cert.level > 0:
+                return ctrl
+    raise ScenarioError("governor.uncertainty", f"not certified with the observer at σ = "
+                        f"{', '.join(f'{s:g}' for s in picked)} 1/s (at σ = {picked[-1]:g}: {cert.reason})")

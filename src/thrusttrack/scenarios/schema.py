@@ -356,6 +356,14 @@ def _post_governor(t: dict):
         raise ScenarioError("governor.sigma_min", f"must be ≤ governor.sigma_max = {t['sigma_max']:g} 1/s", t["sigma_min"])
 
 
+def _post_uncertainty(t: dict):
+    for key in ("mass", "inertia"):
+        lo, hi = t[key]
+        if not lo <= 1.0 <= hi:
+            raise ScenarioError(f"governor.uncertainty.{key}", "must be [lo, hi] with 0 < lo ≤ 1 ≤ hi (ratios of the "
+                                "plant's to the model's)", t[key])
+
+
 def _post_simulation(t: dict):
     if t["dt"] > t["t_final"]:
         raise ScenarioError("simulation.dt", f"must be ≤ simulation.t_final = {t['t_final']:g} s", t["dt"])
@@ -512,9 +520,10 @@ def _post_observer(t: dict):
     obs = t["controller"].get("observer")
     if obs is None or not obs["enabled"]:
         return
-    if "governor" in t:
-        raise ScenarioError("controller.observer", "the guaranteed mode ([governor]) does not cover the observer (its "
-                            "certificate bounds the law without one): set controller.observer.enabled = false")
+    if "governor" in t and "uncertainty" not in t["governor"]:
+        raise ScenarioError("controller.observer", "the guaranteed mode ([governor]) does not cover the observer "
+                            "without a declared uncertainty ([governor.uncertainty], docs/bounded.md §12): declare it, or set "
+                            "controller.observer.enabled = false")
     sim = t["simulation"]
     if "control_rate" in sim:
         h, what = 1.0 / sim["control_rate"], f"the control period 1/simulation.control_rate = {1.0 / sim['control_rate']:g} s"
@@ -604,6 +613,17 @@ SCHEMA = Table(doc="a thrusttrack scenario", post=_post_observer, fields={
         "sigma_step": Number(units="1/s", lo=0.0, lo_open=True, default=0.01, doc="the step between the rates tried"),
         "u0": Number(units="N", lo=0.0, lo_open=True, default=OPTIONAL,
                      doc="the initial thrust (absent: the fastest certified of a few candidates)"),
+        "uncertainty": Table(default=OPTIONAL, post=_post_uncertainty,
+                             doc="the plants the guarantee must hold for, with [controller.observer] in the loop "
+                                 "(docs/bounded.md §12); the run is refused unless they are certified", fields={
+            "force": Number(units="N", lo=0.0, default=0.0, doc="‖δ(t)‖ ≤ force, the unknown force (world)"),
+            "torque": Number(units="N·m", lo=0.0, default=0.0, doc="‖δ_ω(t)‖ ≤ torque, the unknown torque (body)"),
+            "rate": Number(units="N/s", lo=0.0, default=0.0, doc="‖δ̇(t)‖ ≤ rate (0: a constant force)"),
+            "torque_rate": Number(units="N·m/s", lo=0.0, default=0.0, doc="‖δ̇_ω(t)‖ ≤ torque_rate"),
+            "mass": Vector(n=2, lo=0.0, lo_open=True, default=[1.0, 1.0], doc="[lo, hi]: the plant's mass / the model's"),
+            "inertia": Vector(n=2, lo=0.0, lo_open=True, default=[1.0, 1.0],
+                              doc="[lo, hi]: lo·J ≼ J_plant ≼ hi·J"),
+        }),
     }),
     "simulation": Table(post=_post_simulation, doc="the horizon and the step", fields={
         "t_final": Number(units="s", lo=0.0, lo_open=True, doc="horizon (from t = 0)"),
