@@ -19,7 +19,7 @@ from thrusttrack.laws.integral import best_gains, certify_observed  # noqa: E402
 from thrusttrack.laws.uncertainty import Uncertainty  # noqa: E402
 
 NANO = dict(scenario="nanosat-bounded", limits=tt.Limits(torque_max=0.01, thrust_min=0.01, thrust_max=1.0), u0=None,
-            points=1024, sigmas=(0.28, 0.1, 0.05),
+            points=1024, sigmas=(0.1, 0.05),
             kinds={"force": Uncertainty(force=1e-3), "torque": Uncertainty(torque=1e-3),
                    "mass": Uncertainty(mass=(0.9, 1.1)), "inertia": Uncertainty(inertia=(0.8, 1.2)),
                    "target": Uncertainty(force=1e-3, torque=1e-3, mass=(0.9, 1.1), inertia=(0.8, 1.2))})
@@ -37,8 +37,12 @@ def table(case, iterations=10):
     for sigma in case["sigmas"]:
         ref = Governor(lim).reference(s.controller, s.state0, sigma=sigma, u0=case["u0"])
         for kind, u in case["kinds"].items():
-            tg = TORQUE_GAINS if kind in ("torque", "inertia", "target") and case is NANO else (None,)
-            rows = best_gains(s.controller, lim, ref, u, GAINS, tg, points=case["points"], s_max=1e3,
+            gains, tg = GAINS, (None,)          # the force bandwidth for a force or a mass error
+            if kind in ("torque", "inertia"):
+                gains, tg = (1.0,), TORQUE_GAINS   # the torque bandwidth for a torque or an inertia error
+            elif kind == "target" and case is NANO:
+                gains, tg = (1.0,), (None, 1.0)
+            rows = best_gains(s.controller, lim, ref, u, gains, tg, points=case["points"], s_max=1e3,
                               iterations=iterations)
             sc, L, Lw = rows[0]
             print(f"{case['scenario']} σ = {sigma} {kind}: largest ×{sc:.3g} of {u} at L = {L}, L_ω = {Lw} "
