@@ -4,6 +4,7 @@ bandwidths chosen by the certificate, and the flights that show why more is impo
 
     python studies/bounded_observed.py table      # the largest certified, per σ and bandwidths
     python studies/bounded_observed.py hover      # the quadrotor hover's peak V2 against the ceiling
+    python studies/bounded_observed.py helix      # the same for the nanosatellite's targets
 """
 
 import sys
@@ -71,10 +72,40 @@ def hover():
                   f"error at 20 s = {err[-1]:.2g} m", flush=True)
 
 
+def helix():
+    """The nanosatellite (nanosat-bounded's start, σ = 0.1) with the observer from d̂ = 0 under each of
+    the issue's targets alone: the peak V2 of a 200 s flight against 1.4e-4, the largest level the
+    command bound allows on the desired helix itself (a ceiling for every plan, §3.5)."""
+    from thrusttrack.laws.governor import Governor
+    lim = NANO["limits"]
+    s = tt.scenarios.load("nanosat-bounded").build()
+    ref = Governor(lim).reference(s.controller, s.state0, sigma=0.1)
+    u0 = Governor(lim).initial_thrust(s.controller.params, ref.desired, 0.0, s.state0)
+    body = s.plant.body
+    J = np.diag(np.asarray(body.inertia))
+    cases = {"force 1 mN": (1.0, J, (0.0, 1e-3, 0.0), (0.0, 0.0, 0.0)),
+             "torque 1 mN·m": (1.0, J, (0.0, 0.0, 0.0), (0.0, 1e-3, 0.0)),
+             "mass ×0.9": (0.9, J, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+             "inertia ×0.8": (1.0, 0.8 * J, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))}
+    for what, (r, Jp, f, tq) in cases.items():
+        plant = tt.Plant(tt.RigidBody(r * float(body.mass), Jp, body.thrust_axis),
+                         disturbance=tt.disturbances.Constant(force=f, torque=tq))
+        for L in (0.3, 1.0, 3.0, 10.0):
+            ctrl = s.controller.with_params(trajectory=ref, observer=tt.Observer(gain=L, torque_gain=L))
+            res = tt.simulate(ctrl, s.state0, ext0=(u0, 0.0), plant=plant, t_final=200.0, dt=0.02)
+            V = np.asarray(res.V)
+            err = np.linalg.norm(np.asarray(res.position_error).reshape(len(V), -1), axis=-1)
+            tau = np.abs(np.asarray(res.torque_cmd)).max()
+            print(f"helix, {what}, L = L_ω = {L}: peak V2 = {V.max():.3g} ({V.max() / 1.4e-4:.3g}× the ceiling "
+                  f"1.4e-4), peak |τ| = {tau * 1e3:.3g} mN·m, error at 200 s = {err[-1]:.2g} m", flush=True)
+
+
 if __name__ == "__main__":
     what = sys.argv[1] if len(sys.argv) > 1 else "table"
     if what == "hover":
         hover()
+    elif what == "helix":
+        helix()
     elif what == "quad":
         table(QUAD, iterations=8)
     else:
