@@ -202,3 +202,19 @@ def test_scenario_with_the_observer_is_certified_and_flies():
     res = tt.simulate(ctrl, setup.state0, plant=plant, **setup.sim)
     assert np.abs(np.asarray(res.torque_cmd)).max() <= 0.01
     assert 0.01 <= np.asarray(res.u).min() and np.asarray(res.u).max() <= 1.0
+
+
+def test_covers_names_what_is_outside(case):
+    """covers: a nonzero initial estimate, a start above the certified level, a larger rate: each not covered."""
+    setup, ref, ctrl, u0 = case
+    unc = AT_BOUND["force"]
+    cert = certify_observed(ctrl, LIMITS, ref, unc, points=POINTS)
+    e0 = ctrl.initial_ext(0.0, setup.state0)._replace(u=jnp.asarray(u0))
+    assert cert.covers(ref, setup.state0, e0, points=POINTS, uncertainty=unc)
+    moved = e0._replace(obs=e0.obs._replace(xi=e0.obs.xi + 1e-4))
+    cov = cert.covers(ref, setup.state0, moved, points=POINTS, uncertainty=unc)
+    assert not cov and "the observer's estimate at t0 is not 0" in cov.reasons[0]
+    cov = cert.covers(ref, setup.state0, e0._replace(u=jnp.asarray(u0 + 1e-3)), points=POINTS, uncertainty=unc)
+    assert not cov and "> the certified start level" in cov.reasons[0]
+    cov = cert.covers(ref, setup.state0, e0, points=POINTS, uncertainty=unc, rate=1e-6)
+    assert not cov and cov.reasons[0].startswith("force rate 1e-06 N/s > certified 0 N/s")
