@@ -218,3 +218,23 @@ def test_covers_names_what_is_outside(case):
     assert not cov and "> the certified start level" in cov.reasons[0]
     cov = cert.covers(ref, setup.state0, e0, points=POINTS, uncertainty=unc, rate=1e-6)
     assert not cov and cov.reasons[0].startswith("force rate 1e-06 N/s > certified 0 N/s")
+
+
+def test_the_nanosat_force_and_torque_targets_are_certified(case):
+    """The issue's 1 mN and 1 mN·m together (constant), with the bandwidths the certificate picks
+    (L = 10, L_ω = 30 1/s): certified, the bound's limit 0; a flight with both at the bound (one
+    direction each) keeps the box and the curve and converges to the nominal residual."""
+    setup, ref, _, u0 = case
+    ctrl = setup.controller.with_params(observer=tt.Observer(gain=10.0, torque_gain=30.0), trajectory=ref)
+    unc = Uncertainty(force=1e-3, torque=1e-3)
+    cert = certify_observed(ctrl, LIMITS, ref, unc, points=POINTS)
+    assert cert.level > 0 and cert.limit == 0.0, cert.reason
+    body = setup.plant.body
+    plant = tt.Plant(body, disturbance=tt.disturbances.Constant(force=(0.0, 6e-4, 8e-4), torque=(0.0, 0.0, 1e-3)))
+    res = tt.simulate(ctrl, setup.state0, ext0=(u0, 0.0), plant=plant, t_final=200.0, dt=0.01)  # L_ω·dt = 0.3
+    V, t = np.asarray(res.V), np.asarray(res.t)
+    assert np.abs(np.asarray(res.torque_cmd)).max() <= 0.01
+    assert 0.01 <= np.asarray(res.u).min() and np.asarray(res.u).max() <= 1.0
+    assert np.all(V <= cert.V2_bound(t)) and V.max() > 1e-4 * cert.level
+    err = np.linalg.norm(np.asarray(res.position_error).reshape(len(t), -1), axis=-1)
+    assert err[-1] < 3e-5                                      # the nominal run's residual is 2.3e-5 m
