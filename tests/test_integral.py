@@ -238,3 +238,15 @@ def test_the_nanosat_force_and_torque_targets_are_certified(case):
     assert np.all(V <= cert.V2_bound(t)) and V.max() > 1e-4 * cert.level
     err = np.linalg.norm(np.asarray(res.position_error).reshape(len(t), -1), axis=-1)
     assert err[-1] < 3e-5                                      # the nominal run's residual is 2.3e-5 m
+
+
+def test_sweep_refuses_the_observed_guaranteed_mode(tmp_path, capsys):
+    """The sweep plans each case with the nominal certificate: with the observer it is refused in one
+    line (exit 2) before anything is written."""
+    from thrusttrack import cli
+    out = tmp_path / "sw"
+    code = cli.main(["sweep", "nanosat-guaranteed", "--n", "4", "--out", str(out), "--set", "controller.observer.gain=1.0",
+                     "--set", "governor.uncertainty.force=1e-4"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.splitlines()[-1].startswith("thrusttrack: error: controller.observer: a sweep plans each case")
+    assert not out.exists()

@@ -454,6 +454,10 @@ def run_sweep(scenario, spec: SweepSpec, out_dir: str, progress: Callable[[int, 
     (:mod:`thrusttrack.dask_sweep`). The store and the result are the same either way.
     """
     setup = scenario.build()
+    if setup.governor is not None and setup.controller.params.observer is not None:
+        raise ParameterError("controller.observer", "a sweep plans each case with the nominal certificate, which does "
+                             "not cover the observer; the observed guaranteed mode is certified for the scenario's own "
+                             "start only (docs/bounded.md §12; benchmarks/observed_montecarlo.py sweeps plants)")
     client = cluster = None
     if scheduler is not None:  # connect first: an unreachable scheduler leaves nothing on disk
         from . import dask_sweep
