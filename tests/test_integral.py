@@ -250,3 +250,22 @@ def test_sweep_refuses_the_observed_guaranteed_mode(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.splitlines()[-1].startswith("thrusttrack: error: controller.observer: a sweep plans each case")
     assert not out.exists()
+
+
+def test_the_observed_guaranteed_flight_agrees_with_xla(case):
+    """The certified loop (law + observer on the governed reference, a constant force and torque) on the
+    generated-C path and on Backend.JAX (XLA): every recorded series to 1e-12 of its scale, or to 10×
+    what one rounding of the start grows into (the series part of tests/test_simulate_c.py's _agree;
+    its summary part compares V_final = 2e-11 to 1e-12 relative, below what the cancellation in
+    z0 = x − x_a (x ≈ 5 m) leaves)."""
+    from test_simulate_c import _both
+    setup, ref, ctrl, u0 = case
+    body = setup.plant.body
+    plant = tt.Plant(body, disturbance=tt.disturbances.Constant(force=(0.0, 2e-3, 0.0), torque=(0.0, 0.0, 2e-4)))
+    c, j, moved = _both(ctrl, setup.state0, sensitivity=True, ext0=(u0, 0.0), plant=plant, t_final=20.0, dt=0.02)
+    for name, a in j.arrays().items():
+        b, m = getattr(c, name), getattr(moved, name)
+        scale = float(np.max(np.abs(a))) or 1.0
+        allowed = max(1e-12 * scale, 10.0 * float(np.max(np.abs(m - a))))
+        assert float(np.max(np.abs(b - a))) <= allowed, name
+    assert np.abs(np.asarray(c.d_hat)).max() > 1e-4          # the observer is in the compared loop
