@@ -38,7 +38,8 @@ from .backend import Backend, build_or_fallback, coerce_backend
 from .body import State
 from .checks import check_reference, check_step, fastest_rate
 from .errors import ROTATION_TOL, ParameterError, Status
-from .laws.extension import coerce_ext, start_ext
+from .laws.erg import erg_records
+from .laws.extension import ERG_HELD, coerce_ext, start_ext
 from .laws.matrices import gain_matrix, lyapunov_P
 from .plant import Limits, Plant
 from .result import SimResult
@@ -260,6 +261,8 @@ class BatchResult:
         params = _take(*self._params, i)
         if "obs" in recs and getattr(params, "observer", None) is not None:
             recs["d_hat"], recs["dw_hat"] = observer_estimates(params, recs)
+        if "erg" in recs and getattr(params, "erg", None) is not None:
+            recs.update(erg_records(params.erg, recs["V"], recs.pop("erg")))
         return SimResult.from_records(recs, alive=bool(self.alive[i]), t_fail=float(self.t_fail[i]), plant=plant,
                                       dt=self.dt, control_rate=self.control_rate,
                                       meta={"thrust_axis": np.asarray(plant.body.thrust_axis).tolist(), "case": int(i)})
@@ -309,6 +312,8 @@ def simulate_batch(controller, states0, *, t_final, dt, t0=0.0, ext0=None, param
     BatchResult
     """
     spec = RunSpec.make(t0, t_final, dt, control_rate, record_every)
+    if control_rate is not None and getattr(getattr(controller, "params", None), "erg", None) is not None:
+        raise ParameterError("control_rate", ERG_HELD, control_rate)
     dt = float(dt)
     if not isinstance(unroll, (int, np.integer)) or unroll < 1:
         raise ParameterError("unroll", "must be an integer ≥ 1", unroll)
@@ -399,8 +404,9 @@ def simulate_batch(controller, states0, *, t_final, dt, t0=0.0, ext0=None, param
     # the initial thrust states: the controller's start per case, or the user's (u, u̇)
     # with the observer (if any) started at d̂ = 0 as simulate does
     has_obs = getattr(params, "observer", None) is not None
+    has_erg = getattr(params, "erg", None) is not None
     started = None
-    if ext0 is None or has_obs:
+    if ext0 is None or has_obs or has_erg:
         p_td = jax.tree.structure(params)
         init = lambda s, tr, *lv: start_ext(controller.desired_force, jax.tree.unflatten(p_td, lv),  # noqa: E731
                                             tr, jnp.asarray(t0), s)
@@ -409,7 +415,8 @@ def simulate_batch(controller, states0, *, t_final, dt, t0=0.0, ext0=None, param
     if ext0 is None:
         ext = started
     else:
-        ext = coerce_ext(ext0, params, field="ext0", obs0=None if started is None else started.obs, batch=B)
+        ext = coerce_ext(ext0, params, field="ext0", obs0=None if started is None else started.obs, batch=B,
+                         erg0=None if started is None else started.erg)
     e_axes = 0
 
     args = (params, traj, plant, states, ext, jnp.asarray(t0), jnp.asarray(dt), jnp.asarray(settle_tol), acc0)

@@ -16,13 +16,14 @@ __all__ = ["SimResult", "monotone_violation", "jsonable", "CSV_UNITS"]
 
 _SERIES = ("t", "p", "v", "R", "w", "u", "u_dot", "thrust", "torque", "torque_cmd", "thrust_ddot",
            "V", "W", "heading_error", "V_heading", "p_d", "v_d", "delta", "delta_w")
-_OPTIONAL = ("d_hat", "dw_hat", "g_d")  # d_hat, dw_hat: with a disturbance observer; g_d: recorded by simulate
+_OPTIONAL = ("d_hat", "dw_hat", "g_d", "erg_margin", "erg_threshold", "erg_Vc", "erg_w", "p_a")
+# d_hat, dw_hat: with a disturbance observer; g_d: recorded by simulate; erg_*, p_a: with the feedback governor
 # the unit of each series in timeseries.csv's header (ASCII; "1": dimensionless; V in N^2 with the unit time
 # constant of docs/derivation.md section 7.7)
 CSV_UNITS = {"t": "s", "p": "m", "v": "m/s", "R": "1", "w": "rad/s", "u": "N", "u_dot": "N/s", "thrust": "N",
              "torque": "N*m", "torque_cmd": "N*m", "thrust_ddot": "N/s^2", "V": "N^2", "W": "N^2/s", "heading_error": "rad",
              "V_heading": "-", "p_d": "m", "v_d": "m/s", "delta": "N", "delta_w": "N*m", "d_hat": "N", "dw_hat": "N*m",
-             "g_d": "N"}
+             "g_d": "N", "erg_margin": "-", "erg_threshold": "-", "erg_Vc": "-", "erg_w": "m", "p_a": "m"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +74,11 @@ class SimResult:
     d_hat: np.ndarray | None = None
     dw_hat: np.ndarray | None = None
     g_d: np.ndarray | None = None
+    erg_margin: np.ndarray | None = None     # the feedback governor's Δ = Γ_c − V_c (docs/bounded.md §11)
+    erg_threshold: np.ndarray | None = None  # its Γ_c(V2) (or the robust Γ̃)
+    erg_Vc: np.ndarray | None = None         # its chain's V_c
+    erg_w: np.ndarray | None = None          # its target w (N, 3)
+    p_a: np.ndarray | None = None            # the applied reference the law tracked (N, 3)
     loop_summary: dict | None = None   # the summary folded over every step when records skip steps
     backend: str = "jax"               # what ran the loop: "jax" (XLA) or "c" (the generated C)
 

@@ -127,6 +127,9 @@ def law(params, state, ext, ref, disturbance=None):
     (Command, Diagnostics)
     """
     require_float64("law")
+    erg = getattr(params, "erg", None)
+    if erg is not None:   # the feedback governor: the law tracks its applied reference p_a … p_a⁽⁴⁾ (laws/erg.py)
+        p_d, ref = ref.p[0], erg.applied(ext.erg, ref.h)
     R, w = state.R, state.w
     u, u_dot = ext.u, ext.u_dot
     e, J, Jinv = params.e, params.inertia, params.inertia_inv
@@ -191,7 +194,8 @@ def law(params, state, ext, ref, disturbance=None):
         x = jnp.concatenate([state.p, state.v])
         obs_rate = _obs.rates(params.observer, J, w, R @ e * u, force(params, x), dhat, torque,
                               f_w - dw_hat, dw_hat)
-    cmd = Command(torque=torque, thrust_ddot=u_ddot, ext_rate=ExtRate(u_dot, u_ddot, obs_rate))
+    erg_rate = None if erg is None else erg.rate(ext.erg, p_d, V)
+    cmd = Command(torque=torque, thrust_ddot=u_ddot, ext_rate=ExtRate(u_dot, u_ddot, obs_rate, erg_rate))
     diag = Diagnostics(V=V, W=W, z0=z0, z1=z1, z2=z2, residuals=residuals,
                        heading_error=phi, V_heading=V_psi, heading_singular=singular, g_d=lv.gd)
     return cmd, diag

@@ -25,13 +25,14 @@ discontinuously. Everything here is a pure JAX function of (t, state, ext, ξ, p
 
 from __future__ import annotations
 
-import dataclasses
+import copy
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._pytree import pytree_dataclass, replace as _replace
 from .._validate import finite_scalar
 from ..errors import ParameterError
 from ..forces import total_force
@@ -39,11 +40,13 @@ from ..plant import Limits, plant_derivative
 from .. import so3
 from ..trajectories.base import Reference
 from .backstepping import law
-from .certificate import bound_constants, check_scope, command_bound, error_maps
+from .certificate import bound_constants, check_scope, command_bound, decay_rate, error_maps
 from .extension import Ext
+from .erg_robust import robust_table, robust_threshold
+from .uncertainty import Uncertainty
 
-__all__ = ["ChainMaps", "chain_maps", "ERGParams", "erg_params", "ERGState", "erg_start", "threshold", "margin",
-           "applied", "erg_rate", "fly"]
+__all__ = ["ChainMaps", "chain_maps", "ERGParams", "erg_params", "governed", "ERGState", "erg_start", "threshold",
+           "margin", "applied", "erg_rate", "fly", "erg_records"]
 
 
 class ChainMaps(NamedTuple):
@@ -73,25 +76,45 @@ def chain_maps(sigma: float) -> ChainMaps:
     return ChainMaps(P, k, n(np.eye(4)[2]), n(np.eye(4)[3]), n(-k))
 
 
-@dataclasses.dataclass(frozen=True)
+@pytree_dataclass(meta=("uncertainty",))
 class ERGParams:
     """The feedback governor's numbers: sigma (1/s, the chain), v_max (m/s, the target's top
     speed), eta (m, the navigation field's smoothing radius), spin (rad/s, the |e·ω| bound the
-    command bound is applied with), limits, and the law's / chain's constants."""
+    command bound is applied with), limits, the law's / chain's constants, the known force f;
+    with a declared ``uncertainty`` (robust threshold, docs/bounded.md §11.2) ``table`` = (levels
+    ℓ_d = ℓ_0 < … < ℓ_K, values Γ̃(ℓ_i)), the threshold's nodes, else None (the nominal Γ_c(V2)).
+    A JAX pytree (every number a leaf): a law with it compiles once per structure."""
 
-    sigma: float
-    v_max: float
-    eta: float
-    spin: float
+    sigma: object
+    v_max: object
+    eta: object
+    spin: object
     limits: Limits
     k: object          # certificate.BoundConstants
     chain: ChainMaps
-    f: np.ndarray      # the known force (N), constant
+    f: object          # the known force (N), constant
+    table: object = None
+    uncertainty: object = None
+
+    def start(self, params, state):
+        """(u0, ξ0) of :func:`erg_start` with u0 = −(Re)·f (the thrust along the body axis that holds
+        the known force), clipped to the thrust limits: pure JAX (the controller's start)."""
+        u0 = jnp.clip(-(state.R @ params.e) @ jnp.asarray(self.f), self.limits.thrust_min, self.limits.thrust_max)
+        return u0, _start(params, self, state, u0)
+
+    def applied(self, xi, heading_jet) -> Reference:
+        return applied(self, xi, heading_jet)
+
+    def rate(self, xi, p_d, V2):
+        return erg_rate(self, xi, p_d, V2)
 
 
-def erg_params(controller, limits: Limits, *, sigma=1.3, v_max=1.0, eta=0.05, spin=0.0) -> ERGParams:
+def erg_params(controller, limits: Limits, *, sigma=1.3, v_max=1.0, eta=0.05, spin=0.0, uncertainty=None) -> ERGParams:
     """Validated :class:`ERGParams` (ParameterError naming ``ERG.sigma``, ``ERG.v_max``, ``ERG.eta``,
-    ``ERG.spin``, ``ERG.limits``, ``controller.forces``)."""
+    ``ERG.spin``, ``ERG.limits``, ``ERG.uncertainty``, ``controller.forces``). With ``uncertainty``
+    (a tt.Uncertainty) the threshold is the robust one of docs/bounded.md §11.2 (:func:`robust_table`);
+    ParameterError ``ERG.uncertainty`` when no V2 budget keeps both the command bound and the
+    invariance (the reason names the closest ratio)."""
     if not isinstance(limits, Limits):
         raise ParameterError("ERG.limits", "must be a tt.Limits", limits)
     check_scope(controller)
@@ -99,12 +122,34 @@ def erg_params(controller, limits: Limits, *, sigma=1.3, v_max=1.0, eta=0.05, sp
     v_max = finite_scalar("ERG.v_max", v_max, positive=True)
     eta = finite_scalar("ERG.eta", eta, positive=True)
     spin = finite_scalar("ERG.spin", spin, nonneg=True)
+    if uncertainty is not None and not isinstance(uncertainty, Uncertainty):
+        raise ParameterError("ERG.uncertainty", "must be a tt.Uncertainty or None", uncertainty)
     p = controller.params
     f = np.asarray(total_force(p.forces, jnp.zeros(3), jnp.zeros(3), p.mass))
     if not np.linalg.norm(f) > 0:
         raise ParameterError("controller.forces", "the feedback governor needs a known force f ≠ 0 (gravity): at rest "
                              "its chain gives ‖m p̈_a − f‖ = ‖f‖, which must be a positive thrust", f.tolist())
-    return ERGParams(sigma, v_max, eta, spin, limits, bound_constants(p, error_maps(p)), chain_maps(sigma), f)
+    ep = ERGParams(sigma, v_max, eta, spin, limits, bound_constants(p, error_maps(p)), chain_maps(sigma), f)
+    if uncertainty is None or uncertainty.nominal:
+        return ep
+    return _replace(ep, table=robust_table(p, ep, uncertainty), uncertainty=uncertainty)
+
+
+def governed(controller, ep: ERGParams):
+    """A copy of ``controller`` whose law tracks the feedback governor's applied reference
+    (``params.erg = ep``): its trajectory is then the desired path p_d, its extension state
+    carries ξ (``Ext.erg``, started by ``initial_ext``), and ``simulate``/``simulate_batch``
+    integrate ξ with the vehicle (docs/bounded.md §11). ``with_params`` builds a controller
+    without the governor (apply ``governed`` again)."""
+    if not isinstance(ep, ERGParams):
+        raise ParameterError("erg", "must be an ERGParams (erg.erg_params(...))", ep)
+    check_scope(controller)
+    if getattr(controller.params, "observer", None) is not None:
+        raise ParameterError("controller.observer", "the feedback governor's proof is for the law without an "
+                             "observer (docs/bounded.md §11)", None)
+    new = copy.copy(controller)
+    new.params = _replace(controller.params, erg=ep)
+    return new
 
 
 class ERGState(NamedTuple):
@@ -114,16 +159,21 @@ class ERGState(NamedTuple):
     y: jax.Array
 
 
+def _start(params, ep, state, u0):
+    R, w = state.R, state.w
+    e, m = params.e, params.mass
+    f = jnp.asarray(ep.f)
+    y = jnp.stack([state.p, state.v, (R @ e * u0 + f) / m, R @ jnp.cross(w, e) * u0 / m])
+    P = jnp.asarray(ep.chain.P)
+    x1 = -(P[0, 1:] @ y[1:]) / P[0, 0]
+    return ERGState(y[0] - x1, y)
+
+
 def erg_start(controller, ep: ERGParams, state, u0) -> ERGState:
     """ξ0: the jet of p_a on the vehicle (z0 = z1 = z2 = 0 with Ext(u0, 0), as §2), and w0 the
     target that minimises V_c at that jet (x₁ = −P₁₁⁻¹ P₁,₂:₄ x₂:₄ per axis)."""
-    p = controller.params
-    R, w = np.asarray(state.R), np.asarray(state.w)
-    e, m = np.asarray(p.e), float(p.mass)
-    y = np.stack([np.asarray(state.p), np.asarray(state.v), (R @ e * u0 + ep.f) / m, R @ np.cross(w, e) * u0 / m])
-    P = ep.chain.P
-    x1 = -(P[0, 1:] @ y[1:]) / P[0, 0]
-    return ERGState(jnp.asarray(y[0] - x1), jnp.asarray(y))
+    st = type(state)(*(jnp.asarray(np.asarray(x, dtype=float)) for x in state))
+    return _start(controller.params, ep, st, jnp.asarray(float(u0)))
 
 
 def _chain_x(xi: ERGState):
@@ -131,9 +181,12 @@ def _chain_x(xi: ERGState):
 
 
 def threshold(ep: ERGParams, V2, iterations: int = 48):
-    """Γ_c(V2) (pure JAX, bisection on √Γ): 0 when even Γ = 0 is not within the limits."""
+    """Γ_c(V2) (pure JAX, bisection on √Γ): 0 when even Γ = 0 is not within the limits. With a
+    declared uncertainty, the robust threshold Γ̃(max(V2, ℓ_d)) of the table (§11.2)."""
+    if ep.table is not None:
+        return robust_threshold(ep.table, V2)
     k, c, lim = ep.k, ep.chain, ep.limits
-    F = float(np.linalg.norm(ep.f))
+    F = jnp.linalg.norm(jnp.asarray(ep.f))
     tm = jnp.asarray(lim.torque_max)
 
     def ok(r):
@@ -181,7 +234,7 @@ def fly(controller, ep: ERGParams, plant, state0, ext0: Ext, xi0: ERGState, desi
     """A fixed-step RK4 closed loop (vehicle, thrust state, governor state), the law evaluated at every
     stage (continuous-time law): returns (t, V2, V_c, Γ_c, Δ, torque_cmd, u, p, w) arrays per step.
     ``desired`` gives p_d(t) (``derivatives(t)[0]``); ``plant`` the true vehicle (its disturbance)."""
-    params = controller.params
+    params = _replace(controller.params, erg=None)   # the loop below is the governor's (not the law's own)
     hj = lambda t: controller.trajectory.heading.derivatives(t)  # noqa: E731
 
     def rates(t, X):
@@ -211,3 +264,16 @@ def fly(controller, ep: ERGParams, plant, state0, ext0: Ext, xi0: ERGState, desi
     X0 = (state0, Ext(jnp.asarray(ext0.u), jnp.asarray(ext0.u_dot)), xi0)
     _, out = jax.lax.scan(step, X0, ts)
     return tuple(np.asarray(o) for o in out)
+
+
+def erg_records(ep: ERGParams, V2, xi) -> dict:
+    """The governor's columns of a run's records (host arrays, leading axes kept): ``erg_margin`` Δ,
+    ``erg_threshold`` Γ_c (or the robust Γ̃), ``erg_Vc`` V_c, ``erg_w`` the target w and ``p_a`` the
+    applied reference, from the recorded V2 and ξ (``recs["erg"]``)."""
+    V2 = jnp.asarray(V2)
+    xi = ERGState(jnp.asarray(xi[0]), jnp.asarray(xi[1]))
+    lead = V2.shape
+    flat = jax.vmap(lambda v, w, y: margin(ep, ERGState(w, y), v))(
+        V2.reshape(-1), xi.w.reshape((-1, 3)), xi.y.reshape((-1, 4, 3)))
+    D, G, Vc = (np.asarray(x).reshape(lead) for x in flat)
+    return dict(erg_margin=D, erg_threshold=G, erg_Vc=Vc, erg_w=np.asarray(xi.w), p_a=np.asarray(xi.y[..., 0, :]))

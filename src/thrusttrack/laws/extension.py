@@ -34,8 +34,13 @@ from .._validate import reject_text
 from ..errors import ParameterError
 from . import observer as _obs
 
-__all__ = ["Ext", "ExtRate", "ThrustHold", "ThrustRange", "Held", "thrust_range", "initial_ext", "start_ext", "coerce_ext",
+__all__ = ["ERG_HELD", "Ext", "ExtRate", "ThrustHold", "ThrustRange", "Held", "thrust_range", "initial_ext", "start_ext", "coerce_ext",
            "project", "apply_rate", "advance_held"]
+
+
+ERG_HELD = ("the feedback governor (laws/erg.py) runs in the continuous loop only: its invariance is proved "
+            "for the continuous closed loop, and a state advanced by a held rate between samples is not that "
+            "loop (docs/bounded.md §11)")
 
 
 class Ext(NamedTuple):
@@ -45,6 +50,7 @@ class Ext(NamedTuple):
     u: jax.Array
     u_dot: jax.Array
     obs: object = None
+    erg: object = None     # the feedback governor's state ξ (laws/erg.py ERGState); None without one
 
 
 class ExtRate(NamedTuple):
@@ -54,6 +60,7 @@ class ExtRate(NamedTuple):
     u_dot: jax.Array
     u_ddot: jax.Array
     obs: object = None
+    erg: object = None     # ξ̇ of the feedback governor (None without one)
 
 
 class ThrustHold(enum.Enum):
@@ -125,6 +132,10 @@ def initial_ext(params, state, g_d) -> Ext:
     observer = getattr(params, "observer", None)
     if observer is not None:
         obs = _obs.initial_state(observer, params.mass, params.inertia, state.v, state.w)
+    erg = getattr(params, "erg", None)
+    if erg is not None:   # the feedback governor starts its chain on the vehicle (laws/erg.py ERGParams.start)
+        u, xi = erg.start(params, state)
+        return Ext(u, jnp.zeros((), dtype=jnp.result_type(u)), obs, xi)
     return Ext(u, jnp.zeros((), dtype=jnp.result_type(u)), obs)
 
 
@@ -151,7 +162,8 @@ def _finite(field: str, value, shape) -> np.ndarray:
     return arr
 
 
-def coerce_ext(ext, params, *, field: str = "ext0", obs0=None, batch: int | None = None, host: bool = False) -> Ext:
+def coerce_ext(ext, params, *, field: str = "ext0", obs0=None, batch: int | None = None, host: bool = False,
+               erg0=None) -> Ext:
     """A user's initial thrust states, checked on the host; the one place that does it.
 
     Parameters
@@ -164,14 +176,16 @@ def coerce_ext(ext, params, *, field: str = "ext0", obs0=None, batch: int | None
     batch : None for one vehicle (scalars u, u̇; ξ, ζ (3,)), or B: u, u̇ broadcast to (B,),
         ξ, ζ to (B, 3)
     host : return NumPy arrays (no JAX dispatch; for a host path that packs its inputs)
+    erg0 : the feedback governor's state to use when ``ext`` carries none (``initial_ext(...).erg``)
 
     Returns
     -------
     Ext of JAX float64 arrays (NumPy with ``host``). Raises ParameterError naming the field (``ext0.u``,
     ``ext0.obs.xi``, ...) and what is allowed.
     """
+    erg = None
     if isinstance(ext, Ext):
-        u, ud, obs = ext
+        u, ud, obs, erg = ext
     else:
         try:
             u, ud = ext
@@ -182,16 +196,17 @@ def coerce_ext(ext, params, *, field: str = "ext0", obs0=None, batch: int | None
     arr = np.asarray if host else jnp.asarray
     u = _finite(f"{field}.u", u, lead)
     ud = _finite(f"{field}.u_dot", ud, lead)
+    erg = _coerce_erg(params, erg, field, erg0, lead, arr)
     observer = getattr(params, "observer", None)
     if observer is None:
         if obs is not None:
             raise ParameterError(f"{field}.obs", "this law has no observer: give obs=None", obs)
-        return Ext(arr(u), arr(ud), None)
+        return Ext(arr(u), arr(ud), None, erg)
     if obs is None:
         if obs0 is None:
             raise ParameterError(field, "the law has an observer: pass an Ext with obs (from initial_ext), not a pair",
                                  ext)
-        return Ext(arr(u), arr(ud), obs0)
+        return Ext(arr(u), arr(ud), obs0, erg)
     if not hasattr(obs, "xi"):
         raise ParameterError(f"{field}.obs", "must be an ObserverState(xi, zeta) (from initial_ext)", obs)
     xi = _finite(f"{field}.obs.xi", obs.xi, lead + (3,))
@@ -200,7 +215,23 @@ def coerce_ext(ext, params, *, field: str = "ext0", obs0=None, batch: int | None
         if getattr(obs, "zeta", None) is None:
             raise ParameterError(f"{field}.obs.zeta", "the observer estimates the torque: give zeta (3,)", obs)
         zeta = arr(_finite(f"{field}.obs.zeta", obs.zeta, lead + (3,)))
-    return Ext(arr(u), arr(ud), _obs.ObserverState(arr(xi), zeta))
+    return Ext(arr(u), arr(ud), _obs.ObserverState(arr(xi), zeta), erg)
+
+
+def _coerce_erg(params, erg, field, erg0, lead, arr):
+    """The feedback governor's state of a user's Ext: checked (w (3,), y (4, 3), finite), or ``erg0``."""
+    if getattr(params, "erg", None) is None:
+        if erg is not None:
+            raise ParameterError(f"{field}.erg", "this law has no feedback governor: give erg=None", erg)
+        return None
+    if erg is None:
+        if erg0 is None:
+            raise ParameterError(field, "the law has a feedback governor: pass an Ext with erg (from initial_ext), "
+                                 "not a pair", None)
+        return erg0
+    if not (hasattr(erg, "w") and hasattr(erg, "y")):
+        raise ParameterError(f"{field}.erg", "must be an ERGState(w, y) (from initial_ext)", erg)
+    return type(erg)(arr(_finite(f"{field}.erg.w", erg.w, lead + (3,))), arr(_finite(f"{field}.erg.y", erg.y, lead + (4, 3))))
 
 
 def _is_host(*xs) -> bool:
@@ -239,8 +270,9 @@ def _axpy_obs(obs, a, rate):
 
 
 def apply_rate(ext: Ext, rate: ExtRate, a) -> Ext:
-    """ext + a·rate, leaf by leaf (the observer's too): the combination an integrator takes."""
-    return Ext(ext.u + a * rate.u_dot, ext.u_dot + a * rate.u_ddot, _axpy_obs(ext.obs, a, rate.obs))
+    """ext + a·rate, leaf by leaf (the observer's and the governor's too): the combination an integrator takes."""
+    return Ext(ext.u + a * rate.u_dot, ext.u_dot + a * rate.u_ddot, _axpy_obs(ext.obs, a, rate.obs),
+               _axpy_obs(ext.erg, a, rate.erg))
 
 
 def advance_held(ext: Ext, u_ddot, obs_rate, h, *, hold: ThrustHold, limits=None) -> Held:
@@ -255,7 +287,9 @@ def advance_held(ext: Ext, u_ddot, obs_rate, h, *, hold: ThrustHold, limits=None
     """
     if not isinstance(hold, ThrustHold):
         raise ParameterError("hold", "must be a ThrustHold (RK4, MEAN or MIDPOINT)", hold)
-    u, ud, obs = ext
+    if ext.erg is not None:
+        raise ParameterError("control_rate", ERG_HELD)
+    u, ud, obs = ext[:3]
     if hold is ThrustHold.RK4:
         # the stages of simulate's RK4 step on (u, u̇, obs) with rate (u̇, ü, obs_rate)
         a = 0.5 * h

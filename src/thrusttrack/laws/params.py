@@ -101,7 +101,9 @@ class LawParams:
     b (body heading axis, unit, ⟂ e), K (3×6), P, Q (6×6), k1, k2 (1/s),
     forces / torques (known models), redesign, heading (or None), rate_damping (1/s),
     u_floor (N: the law divides by max(|u|, u_floor) with u's sign), observer (a
-    ``tt.Observer`` or None: its estimate d̂ joins the known force f).
+    ``tt.Observer`` or None: its estimate d̂ joins the known force f), erg (an ``ERGParams``
+    or None: the feedback governor of docs/bounded.md §11; the law then tracks the governor's
+    applied reference, its state ``Ext.erg``, and the trajectory is the desired path p_d).
     closed_form (static): every known force constant and no redesign (docs/derivation.md §3–4).
     general_ad (static): on the general path, take ȧ_d and M2 by nested forward-mode AD
     of the whole of g_d and a_d (the reference implementation, slow) instead of the
@@ -125,5 +127,6 @@ class LawParams:
     rate_damping: object
     u_floor: object
     observer: object = None
+    erg: object = None      # laws/erg.py ERGParams: the feedback governor (None: the reference is the trajectory)
     closed_form: bool = True
     general_ad: bool = False

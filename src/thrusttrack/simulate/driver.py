@@ -16,7 +16,8 @@ from ..body import State, check_state
 from ..checks import check_reference, check_step
 from ..compile_cache import PROGRAMS
 from ..errors import ParameterError
-from ..laws.extension import Ext, coerce_ext
+from ..laws.erg import erg_records
+from ..laws.extension import ERG_HELD, Ext, coerce_ext
 from ..laws.observer import ObserverState, estimate
 from ..plant import Limits, Plant
 from ..result import SimResult
@@ -126,15 +127,20 @@ def simulate(controller, state0, *, t_final, dt, t0=0.0, ext0=None, plant: Plant
     state0 = check_state(state0, "state0")   # NumPy; the JAX loop gets JAX arrays (validate_state)
     check_reference(controller.trajectory, float(t0), float(t_final))
     check_step(controller.params, dt, control_rate)
+    if control_rate is not None and getattr(controller.params, "erg", None) is not None:
+        raise ParameterError("control_rate", ERG_HELD, control_rate)
     if plant is None:
         plant = default_plant(controller, disturbance, limits)
     else:
         plant = _plant_with(plant, disturbance, limits)
     if ext0 is None:
         ext0 = controller.initial_ext(t0, state0)
-    else:  # a pair: the observer starts with d̂ = 0
-        obs0 = None if getattr(controller.params, "observer", None) is None else controller.initial_ext(t0, state0).obs
-        ext0 = coerce_ext(ext0, controller.params, field="ext0", obs0=obs0)
+    else:  # a pair: the observer starts with d̂ = 0, the feedback governor on the vehicle
+        started = None
+        if getattr(controller.params, "observer", None) is not None or getattr(controller.params, "erg", None) is not None:
+            started = controller.initial_ext(t0, state0)
+        ext0 = coerce_ext(ext0, controller.params, field="ext0", obs0=None if started is None else started.obs,
+                          erg0=None if started is None else started.erg)
     backend = coerce_backend(backend)
     if backend is Backend.C_FLOAT32:
         raise ParameterError("backend", "simulate computes in float64: Backend.AUTO, Backend.JAX or Backend.C", backend)
@@ -173,7 +179,9 @@ def simulate(controller, state0, *, t_final, dt, t0=0.0, ext0=None, plant: Plant
             parts[-1] = recs
             break
         obs = jax.tree.map(lambda a: a[-1], recs["obs"]) if "obs" in recs else None
-        X = (State(recs["p"][-1], recs["v"][-1], recs["R"][-1], recs["w"][-1]), Ext(recs["u"][-1], recs["u_dot"][-1], obs))
+        erg = jax.tree.map(lambda a: a[-1], recs["erg"]) if "erg" in recs else None
+        X = (State(recs["p"][-1], recs["v"][-1], recs["R"][-1], recs["w"][-1]),
+             Ext(recs["u"][-1], recs["u_dot"][-1], obs, erg))
     recs = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a], axis=0), *parts)
     acc = jax.tree.map(np.asarray, acc) if skip else None
     return _result(params, plant, spec, float(t0), dt, control_rate, skip, recs, alive, t_fail, acc,
@@ -185,6 +193,8 @@ def _result(params, plant, spec, t0, dt, control_rate, skip, recs, alive, t_fail
     """The SimResult of a run's records (host arrays; the loop's accumulator when ``skip``)."""
     if "obs" in recs and getattr(params, "observer", None) is not None:
         recs["d_hat"], recs["dw_hat"] = observer_estimates(params, recs)
+    if "erg" in recs and getattr(params, "erg", None) is not None:
+        recs.update(erg_records(params.erg, recs["V"], recs.pop("erg")))
     loop_summary = None
     if skip:   # the last record closes the fold, on the host; times from the run's t0
         last = {k: np.asarray(v)[-1] for k, v in recs.items() if k not in ("obs", "d_hat", "dw_hat")}

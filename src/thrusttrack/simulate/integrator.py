@@ -98,7 +98,7 @@ def record_dict(t, X, ref, cmd, diag, applied, traj):
                 thrust=thrust, torque=tau, torque_cmd=cmd.torque, thrust_ddot=cmd.thrust_ddot,
                 V=diag.V, W=diag.W, heading_error=diag.heading_error, V_heading=diag.V_heading,
                 p_d=p_d, v_d=v_d, delta=delta, delta_w=delta_w, g_d=diag.g_d,
-                **({} if ext.obs is None else {"obs": ext.obs}))
+                **({} if ext.obs is None else {"obs": ext.obs}), **({} if ext.erg is None else {"erg": ext.erg}))
 
 def loop_body(law_fn, params, traj, plant, J_inv, t0, dt, spec: RunSpec):
     """The loop's one-step functions for these arguments: (``stage``, ``advance_one``,
@@ -117,7 +117,7 @@ def loop_body(law_fn, params, traj, plant, J_inv, t0, dt, spec: RunSpec):
         state, ext = X
         cmd, diag = law_fn(params, state, ext, ref)
         ds, applied = _plant_rate(plant, J_inv, t, state, ext.u, cmd.torque)
-        return (ds, ExtRate(ext.u_dot, cmd.thrust_ddot, cmd.ext_rate.obs)), (cmd, diag, applied)
+        return (ds, ExtRate(ext.u_dot, cmd.thrust_ddot, cmd.ext_rate.obs, cmd.ext_rate.erg)), (cmd, diag, applied)
 
     def advance(X, alive, t_fail, Xn, ok, t):
         alive_n = alive & ok

@@ -229,7 +229,7 @@ class TrackingModule(sysModel.SysModel):
         # impulse), clipped to the range; (u, u̇, obs) advance and are projected
         held = advance_held(Ext(u, ud, obs), u_ddot, obs_rate, self._h, hold=ThrustHold.MEAN, limits=self._range)
         thrust = min(max(held.thrust, self._range.lo), self._range.hi)
-        self._u, self._ud, self._obs = held.ext
+        self._u, self._ud, self._obs = held.ext[:3]
         if not (math.isfinite(thrust) and math.isfinite(self._u) and math.isfinite(self._ud)):
             return self._fail(now, t)
         self._write(now, thrust, tau)
@@ -353,7 +353,7 @@ class TrackingModule(sysModel.SysModel):
         if ext is None:
             ext = self.controller.initial_ext(t, State(r, v, mrp_to_R(sigma), w))
         obs = None if ext.obs is None else jax.tree.map(np.asarray, ext.obs)
-        self._u, self._ud, self._obs = project(Ext(float(ext.u), float(ext.u_dot), obs), self._range)
+        self._u, self._ud, self._obs = project(Ext(float(ext.u), float(ext.u_dot), obs), self._range)[:3]
 
     def _fail(self, now: int, t: float) -> None:
         self.t_fail = t
