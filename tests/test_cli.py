@@ -331,7 +331,7 @@ def test_scenarios_lists_the_builtins_one_line_each(capsys):
     assert rc == 0
     lines = stdout.strip().splitlines()
     assert [ln.split()[0] for ln in lines] == ["quadrotor", "nanosat", "nanosat-bounded", "nanosat-guaranteed", "quadrotor-hover",
-                                                   "quadrotor-guaranteed", "crazyflie"]
+                                                   "quadrotor-guaranteed", "crazyflie", "quadrotor-erg"]
     assert all(len(ln.split(maxsplit=1)) == 2 for ln in lines)
 
 

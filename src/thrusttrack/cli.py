@@ -239,8 +239,23 @@ def _table(scn, summary: dict, dest: str, wall: float, ran: dict, written=OUTPUT
         ("time", f"compile {s['compile_time_s']:.1f} s, simulate {s['run_time_s']:.1f} s, total {wall:.1f} s"),
         ("outputs", f"{dest}{os.sep}  ({', '.join(written)})"),
     ]
+    if "feedback_governor" in s:
+        g = s["feedback_governor"]
+        rows.insert(-2, ("feedback gov.", f"margin Δ min {_fmt(g['margin_min'])} (threshold Γ_c ≥ {_fmt(g['threshold_min'])}"
+                                          f"), V2 max {_fmt(g['V2_max'])}; target w at the end "
+                                          f"{_fmt(g['w_to_desired_final_m'], 'm')} from p_d"))
     w = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{w}}  {v}" for k, v in rows)
+
+
+def _erg_summary(result) -> dict:
+    """The feedback governor's numbers of a run (summary.json ``feedback_governor``): the least
+    recorded margin Δ and threshold Γ_c, the largest V2, and the target's final distance to p_d."""
+    import numpy as np
+
+    return {"margin_min": float(np.min(result.erg_margin)), "threshold_min": float(np.min(result.erg_threshold)),
+            "V2_max": float(np.max(result.V)), "w_final": [float(x) for x in result.erg_w[-1]],
+            "w_to_desired_final_m": float(np.linalg.norm(result.erg_w[-1] - result.p_d[-1]))}
 
 
 def _initial_state(result) -> dict:
@@ -449,6 +464,8 @@ def _run_and_write(args, out, err, scn, basilisk, dest, ran, bar, figures, tic, 
     summary = {"scenario": scn.name, "source": scn.source, "overrides": list(scn.overrides), "plant": args.plant,
                "thrusttrack_version": __version__, **result.summary(),
                "steps": ran["steps"], "initial_state": _initial_state(result)}
+    if result.erg_margin is not None:
+        summary["feedback_governor"] = _erg_summary(result)
     title = (f"{scn.name} (Basilisk)" if basilisk else scn.name) + ("" if result.ok else f": {result.status.name}")
     _say_writing(err, dest, sizes, args.quiet)
     _write_outputs(dest, scn.to_toml(), result, summary, title, figures, files)

@@ -63,7 +63,9 @@ FIELDS = ("final_error", "max_error_late", "min_u", "final_u", "frac_u_min", "fr
           "settle_time", "rms_error", "clip_time", "torque_violation_steps", "thrust_violation_steps",
           "peak_torque_cmd", "u_lo", "u_hi", "V_initial", "V_max",
           # the guaranteed mode (nan / False otherwise)
-          "governed", "planned", "sigma", "u0", "level")
+          "governed", "planned", "sigma", "u0", "level",
+          # the feedback governor, [governor.erg] (nan otherwise): the least margin Δ, the target's final distance to p_d
+          "erg_margin_min", "erg_w_final_error")
 MAX_RECORDS = 200
 
 
@@ -252,6 +254,13 @@ def run_chunk(setup, spec: SweepSpec, k: int, timing: dict | None = None) -> dic
         "planned": planned,
         "sigma": sigma, "u0": u0, "level": level,
     }
+    erg = getattr(ctrl.params, "erg", None)
+    rows["erg_margin_min"] = rows["erg_w_final_error"] = np.full(B, np.nan)
+    if erg is not None and "erg" in recs:   # the feedback governor (docs/bounded.md §11): its margin and target
+        from .laws.erg import erg_records
+        g = erg_records(erg, recs["V"], recs["erg"])
+        rows["erg_margin_min"] = np.min(g["erg_margin"], axis=1)
+        rows["erg_w_final_error"] = np.linalg.norm(g["erg_w"][:, -1] - recs["p_d"][:, -1], axis=-1)
     if governed:  # a case without a plan was not flown: its run rows are a failure, not the stand-in's
         for f in _RUN_FIELDS:
             rows[f] = _unflown(rows[f], planned)
@@ -290,6 +299,7 @@ def _unplanned_rows(setup, spec, cases, idx, real, desired):
                         no) for f in _RUN_FIELDS}
     rows.update(index=idx[real], nonfinite=no.copy(), governed=np.ones(B, dtype=bool), planned=no.copy(),
                 sigma=np.full(B, np.nan), u0=np.full(B, np.nan), level=np.full(B, np.nan),
+                erg_margin_min=np.full(B, np.nan), erg_w_final_error=np.full(B, np.nan),
                 **_initial_rows(setup, cases, desired))
     return {k_: (v[real] if k_ != "index" else v) for k_, v in rows.items()}
 

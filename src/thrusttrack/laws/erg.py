@@ -266,6 +266,11 @@ def fly(controller, ep: ERGParams, plant, state0, ext0: Ext, xi0: ERGState, desi
     return tuple(np.asarray(o) for o in out)
 
 
+@jax.jit
+def _margins(ep, V2, w, y):
+    return jax.vmap(lambda v, w1, y1: margin(ep, ERGState(w1, y1), v))(V2, w, y)
+
+
 def erg_records(ep: ERGParams, V2, xi) -> dict:
     """The governor's columns of a run's records (host arrays, leading axes kept): ``erg_margin`` Δ,
     ``erg_threshold`` Γ_c (or the robust Γ̃), ``erg_Vc`` V_c, ``erg_w`` the target w and ``p_a`` the
@@ -273,7 +278,6 @@ def erg_records(ep: ERGParams, V2, xi) -> dict:
     V2 = jnp.asarray(V2)
     xi = ERGState(jnp.asarray(xi[0]), jnp.asarray(xi[1]))
     lead = V2.shape
-    flat = jax.vmap(lambda v, w, y: margin(ep, ERGState(w, y), v))(
-        V2.reshape(-1), xi.w.reshape((-1, 3)), xi.y.reshape((-1, 4, 3)))
+    flat = _margins(ep, V2.reshape(-1), xi.w.reshape((-1, 3)), xi.y.reshape((-1, 4, 3)))
     D, G, Vc = (np.asarray(x).reshape(lead) for x in flat)
     return dict(erg_margin=D, erg_threshold=G, erg_Vc=Vc, erg_w=np.asarray(xi.w), p_a=np.asarray(xi.y[..., 0, :]))

@@ -74,6 +74,8 @@ def _trajectory(ref: dict):
             return T.Lissajous(ref["amplitude"], ref["omega"], ref["phase"], ref["center"], ref["velocity"], heading=h)
         if shape == "waypoints":
             return T.MinimumSnap(ref["waypoints"], ref["times"], heading=h)
+        if shape == "steps":
+            return T.Steps(ref["points"], ref["times"], heading=h)
     raise AssertionError(shape)  # the schema allows only the shapes above
 
 
@@ -217,8 +219,31 @@ def _governed(cfg, controller, limits, state0):
         if key not in lim:
             raise ScenarioError(f"limits.{key}", "is required by the guaranteed mode ([governor]): the bounds it "
                                 "certifies the commands within")
+    if "erg" in gv:
+        return _feedback(cfg, controller, limits, gv["erg"])
     sig = np.arange(gv["sigma_max"], gv["sigma_min"] - 0.5 * gv["sigma_step"], -gv["sigma_step"])
     with _section("governor"):
         governor = Governor(limits, sigmas=tuple(float(x) for x in np.round(sig, 12)), u0=gv.get("u0"))
         plan = governor.plan(controller, state0)
     return plan.controller, governor, plan.ext0
+
+
+def _feedback(cfg, controller, limits, erg):
+    """[governor.erg]: the feedback governor (docs/bounded.md §11); its state starts on the vehicle
+    (simulate's default ext0). Returns (controller, None, None)."""
+    from ..laws.erg import erg_params, governed
+    from ..laws.extension import ERG_HELD
+    from ..laws.uncertainty import Uncertainty
+
+    if "control_rate" in cfg["simulation"]:
+        raise ScenarioError("simulation.control_rate", f"is not allowed with [governor.erg]: {ERG_HELD}",
+                            cfg["simulation"]["control_rate"])
+    unc = None
+    if "uncertainty" in erg:
+        u = erg["uncertainty"]
+        with _section("governor.erg.uncertainty"):
+            unc = Uncertainty(u["force"], u["torque"], tuple(u["mass"]), tuple(u["inertia"]))
+    with _section("governor.erg"):
+        ep = erg_params(controller, limits, sigma=erg["sigma"], v_max=erg["v_max"], eta=erg["eta"], spin=erg["spin"],
+                        uncertainty=unc)
+        return governed(controller, ep), None, None

@@ -21,7 +21,7 @@ from .tomlio import apply_overrides, dumps, parse_override
 __all__ = ["Scenario", "Setup", "load", "loads", "builtin_names", "builtin_text"]
 
 BUILTINS = ("quadrotor", "nanosat", "nanosat-bounded", "nanosat-guaranteed", "quadrotor-hover", "quadrotor-guaranteed",
-            "crazyflie")
+            "crazyflie", "quadrotor-erg")
 
 
 def builtin_names() -> tuple[str, ...]:

@@ -280,13 +280,15 @@ class Points(Field):
 
 @dataclass(frozen=True)
 class Increasing(Field):
-    """A strictly increasing list of ≥ 2 numbers."""
+    """A strictly increasing list of ≥ ``at_least`` (2) numbers."""
+
+    at_least: int = 2
 
     def allowed(self) -> str:
-        return f"a strictly increasing list of ≥ 2 numbers{self._u()}"
+        return f"a strictly increasing list of ≥ {self.at_least} number{'s' if self.at_least > 1 else ''}{self._u()}"
 
     def check(self, value):
-        ok = (isinstance(value, list) and len(value) >= 2
+        ok = (isinstance(value, list) and len(value) >= self.at_least
               and all(_is_number(x) and math.isfinite(x) for x in value)
               and all(b > a for a, b in zip(value, value[1:])))
         if not ok:
@@ -352,6 +354,8 @@ def _post_limits(t: dict):
 
 
 def _post_governor(t: dict):
+    if "erg" in t:
+        return
     if not t["sigma_min"] <= t["sigma_max"]:
         raise ScenarioError("governor.sigma_min", f"must be ≤ governor.sigma_max = {t['sigma_max']:g} 1/s", t["sigma_min"])
 
@@ -370,6 +374,9 @@ def _post_simulation(t: dict):
 def _post_reference(t: dict):
     if t["shape"] == "waypoints" and len(t["times"]) != len(t["waypoints"]):
         raise ScenarioError("reference.times", f"must have one time per waypoint ({len(t['waypoints'])} numbers)", t["times"])
+    if t["shape"] == "steps" and len(t["times"]) != len(t["points"]) - 1:
+        raise ScenarioError("reference.times", f"must have one time per jump, one fewer than the points "
+                            f"({len(t['points']) - 1} numbers)", t["times"])
 
 
 def _post_initial(t: dict):
@@ -497,6 +504,11 @@ SHAPES = {
         "waypoints": Points(units="m", doc="minimum-snap waypoints (world), at rest at the first and last"),
         "times": Increasing(units="s", doc="one time per waypoint"),
     },
+    "steps": {
+        "points": Points(units="m", doc="piecewise-constant setpoints (world): a path that jumps (the hop of "
+                         "docs/bounded.md §10; absorbed by [governor.erg])"),
+        "times": Increasing(units="s", at_least=1, doc="the jump times, one fewer than the points"),
+    },
 }
 
 REFERENCE = Table(doc="the reference path p_d(t) and heading", variant="shape", variants=SHAPES,
@@ -597,6 +609,7 @@ SCHEMA = Table(doc="a thrusttrack scenario", post=_post_observer, fields={
         "thrust_max": Number(units="N", lo=0.0, lo_open=True, default=OPTIONAL, doc="u ≤ thrust_max"),
     }),
     "governor": Table(default=OPTIONAL, post=_post_governor,
+                      exclusive=tuple(("erg", k) for k in ("sigma_max", "sigma_min", "sigma_step", "u0")),
                       doc="the guaranteed mode (docs/bounded.md): the law tracks a governed reference on which its "
                           "unclipped commands are proved within [limits] (needs torque_max, thrust_min, thrust_max)", fields={
         "sigma_max": Number(units="1/s", lo=0.0, lo_open=True, default=1.0, doc="the fastest governor rate tried"),
@@ -604,6 +617,23 @@ SCHEMA = Table(doc="a thrusttrack scenario", post=_post_observer, fields={
         "sigma_step": Number(units="1/s", lo=0.0, lo_open=True, default=0.01, doc="the step between the rates tried"),
         "u0": Number(units="N", lo=0.0, lo_open=True, default=OPTIONAL,
                      doc="the initial thrust (absent: the fastest certified of a few candidates)"),
+        "erg": Table(default=OPTIONAL, doc="the feedback governor instead of the plan (docs/bounded.md §11): the "
+                     "applied reference moves toward p_d only as fast as the margin Γ_c(V2) − V_c allows; needs a "
+                     "known force (gravity); continuous time only (no simulation.control_rate); replaces "
+                     "governor.sigma_max/sigma_min/sigma_step/u0", fields={
+            "sigma": Number(units="1/s", lo=0.0, lo_open=True, default=1.3, doc="the chain's rate σ"),
+            "v_max": Number(units="m/s", lo=0.0, lo_open=True, default=1.0, doc="the target's top speed"),
+            "eta": Number(units="m", lo=0.0, lo_open=True, default=0.05, doc="the navigation field's smoothing radius"),
+            "spin": Number(units="rad/s", lo=0.0, default=0.0, doc="the |e·ω| bound the command bound is taken at"),
+            "uncertainty": Table(default=OPTIONAL, doc="the declared uncertainty the threshold is built on (robust "
+                                 "threshold, docs/bounded.md §11.2); absent: the nominal threshold", fields={
+                "force": Number(units="N", lo=0.0, default=0.0, doc="‖δ(t)‖ bound on the unknown force (world)"),
+                "torque": Number(units="N·m", lo=0.0, default=0.0, doc="‖δ_ω(t)‖ bound on the unknown torque (body)"),
+                "mass": Vector(n=2, lo=0.0, lo_open=True, default=[1.0, 1.0], doc="the plant's mass range m'/m, lo ≤ 1 ≤ hi"),
+                "inertia": Vector(n=2, lo=0.0, lo_open=True, default=[1.0, 1.0],
+                                  doc="lo·J ≼ J' ≼ hi·J, lo ≤ 1 ≤ hi"),
+            }),
+        }),
     }),
     "simulation": Table(post=_post_simulation, doc="the horizon and the step", fields={
         "t_final": Number(units="s", lo=0.0, lo_open=True, doc="horizon (from t = 0)"),

@@ -5,10 +5,11 @@ from .base import Differentiation, Reference, Trajectory, taylor_derivatives
 from .function import FromFunction
 from .heading import ConstantYaw, Direction, DirectionFunction, Yaw
 from .minsnap import MinimumSnap
+from .steps import Steps
 
 __all__ = [
     "Reference", "Trajectory", "Differentiation", "taylor_derivatives",
     "Setpoint", "Hover", "Circle", "Helix", "FigureEight", "Lissajous",
-    "FromFunction", "MinimumSnap",
+    "FromFunction", "MinimumSnap", "Steps",
     "ConstantYaw", "Yaw", "Direction", "DirectionFunction",
 ]
