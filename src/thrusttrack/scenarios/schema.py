@@ -354,7 +354,9 @@ def _post_limits(t: dict):
 
 
 def _post_governor(t: dict):
-    if "erg" in t:
+    if "erg" in t:   # the feedback form: the plan's keys (given: refused as exclusive; defaulted) are not part of it
+        for key in ("sigma_max", "sigma_min", "sigma_step"):
+            t.pop(key, None)
         return
     if not t["sigma_min"] <= t["sigma_max"]:
         raise ScenarioError("governor.sigma_min", f"must be ≤ governor.sigma_max = {t['sigma_max']:g} 1/s", t["sigma_min"])
