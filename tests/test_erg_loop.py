@@ -179,3 +179,25 @@ def test_robust_threshold_refuses_an_uncertainty_it_cannot_hold():
     with pytest.raises(ParameterError) as ei:
         erg_params(_ctrl(), LIMITS, uncertainty=Uncertainty(force=1e-4))
     assert ei.value.field == "ERG.uncertainty" and "α·√(V2/2)" in str(ei.value)
+
+
+def test_the_governed_law_is_refused_where_it_has_no_state():
+    """evaluate (no ξ to give) and an ext0 whose ξ has the wrong shape name what is wrong; a law with an
+    observer is not governed (the proof is for the law without one)."""
+    ctrl = _ctrl(tt.trajectories.Setpoint((1.0, 0.0, 1.0)))
+    g = governed(ctrl, erg_params(ctrl, LIMITS))
+    with pytest.raises(ParameterError) as ei:
+        g.evaluate(0.0, AT_REST, (HOVER, 0.0))
+    assert ei.value.field == "controller" and "Ext.erg" in str(ei.value)
+    ext = g.initial_ext(0.0, AT_REST)
+    assert float(ext.u) == HOVER and ext.erg.y.shape == (4, 3)
+    with pytest.raises(ParameterError) as ei:
+        tt.simulate(g, AT_REST, t_final=0.1, dt=0.002, plant=_plant(), ext0=ext._replace(erg=ext.erg._replace(w=np.zeros(2))))
+    assert ei.value.field == "ext0.erg.w"
+    with pytest.raises(ParameterError) as ei:
+        tt.simulate(ctrl, AT_REST, t_final=0.1, dt=0.002, plant=_plant(), ext0=ext)
+    assert ei.value.field == "ext0.erg"
+    obs = ctrl.with_params(observer=tt.Observer(gain=2.0))
+    with pytest.raises(ParameterError) as ei:
+        governed(obs, erg_params(ctrl, LIMITS))
+    assert ei.value.field in ("controller", "controller.observer")

@@ -229,6 +229,10 @@ def evaluate(controller, t, state, ext, disturbance=None, *, backend=Backend.AUT
     if backend is not _AUTO:
         backend = coerce_backend(backend)
     params = controller.params
+    if getattr(params, "erg", None) is not None:
+        raise ParameterError("controller", "has the feedback governor (params.erg): its law needs the governor's state "
+                             "Ext.erg and is evaluated inside simulate / simulate_batch; evaluate the controller "
+                             "without it (the one governed() was given)")
     if disturbance is None and getattr(params, "observer", None) is None:
         hit = controller.__dict__.get("_evaluate_fn" if backend is _AUTO else _SLOTS[backend])
         if hit is not None and hit[1] is params and hit[2] is controller.trajectory and hit[0] == (0, 0):

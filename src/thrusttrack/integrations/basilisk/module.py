@@ -17,7 +17,7 @@ from ...backend import Backend, coerce_backend
 from ...jaxc.call import fast_function, select_c
 from ...body import State
 from ...errors import ParameterError
-from ...laws.extension import Ext, ThrustHold, advance_held, coerce_ext, project, thrust_range
+from ...laws.extension import ERG_HELD, Ext, ThrustHold, advance_held, coerce_ext, project, thrust_range
 from ...plant import Limits, apply_limits
 from .frames import NS, R_to_mrp, mrp_to_R, mrp_to_R_traced
 
@@ -125,6 +125,8 @@ class TrackingModule(sysModel.SysModel):
         for name in ("law", "params", "trajectory", "initial_ext", "body"):
             if not hasattr(controller, name):
                 raise ParameterError("controller", f"must be a thrusttrack controller (it has no .{name})", controller)
+        if getattr(controller.params, "erg", None) is not None:
+            raise ParameterError("controller", f"has the feedback governor: {ERG_HELD}")
         dt = finite_scalar("dt", dt, positive=True)
         period_ns = int(round(dt * NS))
         if period_ns < 1 or abs(period_ns - dt * NS) > 1e-3:
