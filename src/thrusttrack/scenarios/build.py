@@ -74,6 +74,8 @@ def _trajectory(ref: dict):
             return T.Lissajous(ref["amplitude"], ref["omega"], ref["phase"], ref["center"], ref["velocity"], heading=h)
         if shape == "waypoints":
             return T.MinimumSnap(ref["waypoints"], ref["times"], heading=h)
+        if shape == "steps":
+            return T.Steps(ref["points"], ref["times"], heading=h)
     raise AssertionError(shape)  # the schema allows only the shapes above
 
 
@@ -236,6 +238,8 @@ def _governed(cfg, controller, limits, state0):
         if key not in lim:
             raise ScenarioError(f"limits.{key}", "is required by the guaranteed mode ([governor]): the bounds it "
                                 "certifies the commands within")
+    if "erg" in gv:
+        return _feedback(cfg, controller, limits, gv["erg"])
     sig = np.arange(gv["sigma_max"], gv["sigma_min"] - 0.5 * gv["sigma_step"], -gv["sigma_step"])
     obs = controller.params.observer
     with _section("governor"):
@@ -275,3 +279,27 @@ def _observed(un, plan, obs, limits, governor, state0, tries=6):
                 return ctrl
     raise ScenarioError("governor.uncertainty", f"not certified with the observer at σ = "
                         f"{', '.join(f'{s:g}' for s in picked)} 1/s (at σ = {picked[-1]:g}: {cert.reason})")
+
+
+def _feedback(cfg, controller, limits, erg):
+    """[governor.erg]: the feedback governor (docs/bounded.md §11); its state starts on the vehicle
+    (simulate's default ext0). Returns (controller, None, None)."""
+    from ..laws.erg import erg_params, governed
+    from ..laws.extension import ERG_HELD
+    from ..laws.uncertainty import Uncertainty
+
+    if "control_rate" in cfg["simulation"]:
+        raise ScenarioError("simulation.control_rate", f"is not allowed with [governor.erg]: {ERG_HELD}",
+                            cfg["simulation"]["control_rate"])
+    if controller.params.observer is not None:
+        raise ScenarioError("controller.observer", "the feedback governor ([governor.erg]) does not cover the observer "
+                            "(docs/bounded.md §11.3): set controller.observer.enabled = false")
+    unc = None
+    if "uncertainty" in cfg["governor"]:   # one declared set for both forms: here the robust threshold (§11.2)
+        u = cfg["governor"]["uncertainty"]
+        with _section("governor.uncertainty"):
+            unc = Uncertainty(u["force"], u["torque"], tuple(u["mass"]), tuple(u["inertia"]))
+    with _section("governor.erg"):
+        ep = erg_params(controller, limits, sigma=erg["sigma"], v_max=erg["v_max"], eta=erg["eta"], spin=erg["spin"],
+                        uncertainty=unc)
+        return governed(controller, ep), None, None

@@ -17,7 +17,7 @@ from ...backend import Backend, coerce_backend
 from ...jaxc.call import fast_function, select_c
 from ...body import State
 from ...errors import ParameterError
-from ...laws.extension import Ext, ThrustHold, advance_held, coerce_ext, project, thrust_range
+from ...laws.extension import ERG_HELD, Ext, ThrustHold, advance_held, coerce_ext, project, thrust_range
 from ...plant import Limits, apply_limits
 from .frames import NS, R_to_mrp, mrp_to_R, mrp_to_R_traced
 
@@ -125,6 +125,8 @@ class TrackingModule(sysModel.SysModel):
         for name in ("law", "params", "trajectory", "initial_ext", "body"):
             if not hasattr(controller, name):
                 raise ParameterError("controller", f"must be a thrusttrack controller (it has no .{name})", controller)
+        if getattr(controller.params, "erg", None) is not None:
+            raise ParameterError("controller", f"has the feedback governor: {ERG_HELD}")
         dt = finite_scalar("dt", dt, positive=True)
         period_ns = int(round(dt * NS))
         if period_ns < 1 or abs(period_ns - dt * NS) > 1e-3:
@@ -229,7 +231,7 @@ class TrackingModule(sysModel.SysModel):
         # impulse), clipped to the range; (u, u̇, obs) advance and are projected
         held = advance_held(Ext(u, ud, obs), u_ddot, obs_rate, self._h, hold=ThrustHold.MEAN, limits=self._range)
         thrust = min(max(held.thrust, self._range.lo), self._range.hi)
-        self._u, self._ud, self._obs = held.ext
+        self._u, self._ud, self._obs = held.ext[:3]
         if not (math.isfinite(thrust) and math.isfinite(self._u) and math.isfinite(self._ud)):
             return self._fail(now, t)
         self._write(now, thrust, tau)
@@ -353,7 +355,7 @@ class TrackingModule(sysModel.SysModel):
         if ext is None:
             ext = self.controller.initial_ext(t, State(r, v, mrp_to_R(sigma), w))
         obs = None if ext.obs is None else jax.tree.map(np.asarray, ext.obs)
-        self._u, self._ud, self._obs = project(Ext(float(ext.u), float(ext.u_dot), obs), self._range)
+        self._u, self._ud, self._obs = project(Ext(float(ext.u), float(ext.u_dot), obs), self._range)[:3]
 
     def _fail(self, now: int, t: float) -> None:
         self.t_fail = t
