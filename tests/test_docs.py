@@ -117,7 +117,7 @@ def test_every_cited_test_exists():
 
 def test_scenarios_md_counts_the_builtins():
     text = (ROOT / "docs" / "scenarios.md").read_text(encoding="utf-8")
-    words = {3: "Three", 4: "Four", 5: "Five", 6: "Six", 7: "Seven", 8: "Eight"}
+    words = {3: "Three", 4: "Four", 5: "Five", 6: "Six", 7: "Seven", 8: "Eight", 9: "Nine", 10: "Ten"}
     names = builtin_names()
     m = re.search(r"\b(\w+) scenarios ship with the package", text)
     assert m is not None and m.group(1) == words[len(names)], (m and m.group(1), len(names))
