@@ -333,6 +333,7 @@ def _rotor_chunk(setup, spec: SweepSpec, k: int, timing: dict | None) -> dict:
         "V_initial": np.asarray(sm["V_initial"], dtype=float), "V_max": np.max(recs["V"], axis=1),
         "governed": np.zeros(B, dtype=bool), "planned": np.zeros(B, dtype=bool),
         "sigma": np.full(B, np.nan), "u0": np.full(B, np.nan), "level": np.full(B, np.nan),
+        "erg_margin_min": np.full(B, np.nan), "erg_w_final_error": np.full(B, np.nan),
         "rotor_saturation": np.mean(clipped, axis=1),
         "rotor_speed_min": np.min(recs["rotor_speeds"], axis=(1, 2)),
         "rotor_speed_max": np.max(recs["rotor_speeds"], axis=(1, 2)),
