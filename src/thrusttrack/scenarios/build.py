@@ -220,5 +220,8 @@ def _governed(cfg, controller, limits, state0):
     sig = np.arange(gv["sigma_max"], gv["sigma_min"] - 0.5 * gv["sigma_step"], -gv["sigma_step"])
     with _section("governor"):
         governor = Governor(limits, sigmas=tuple(float(x) for x in np.round(sig, 12)), u0=gv.get("u0"))
+        if gv.get("replan"):   # a sequence of certified plans (docs/bounded.md §4.1)
+            from ..laws.schedule import ScheduledGovernor
+            governor = ScheduledGovernor(governor, tuple(gv["replan"]))
         plan = governor.plan(controller, state0)
     return plan.controller, governor, plan.ext0

@@ -352,6 +352,9 @@ def _post_limits(t: dict):
 
 
 def _post_governor(t: dict):
+    r = t.get("replan")
+    if r is not None and not all(b > a for a, b in zip(r, r[1:])):
+        raise ScenarioError("governor.replan", "must be strictly increasing times > 0 (s after t0)", r)
     if not t["sigma_min"] <= t["sigma_max"]:
         raise ScenarioError("governor.sigma_min", f"must be ≤ governor.sigma_max = {t['sigma_max']:g} 1/s", t["sigma_min"])
 
@@ -604,6 +607,9 @@ SCHEMA = Table(doc="a thrusttrack scenario", post=_post_observer, fields={
         "sigma_step": Number(units="1/s", lo=0.0, lo_open=True, default=0.01, doc="the step between the rates tried"),
         "u0": Number(units="N", lo=0.0, lo_open=True, default=OPTIONAL,
                      doc="the initial thrust (absent: the fastest certified of a few candidates)"),
+        "replan": NumberList(units="s", lo=0.0, lo_open=True, default=OPTIONAL,
+                             doc="times after t0 at which the governor raises σ if a faster plan is certified "
+                                 "from there (strictly increasing; absent: one plan)"),
     }),
     "simulation": Table(post=_post_simulation, doc="the horizon and the step", fields={
         "t_final": Number(units="s", lo=0.0, lo_open=True, doc="horizon (from t = 0)"),

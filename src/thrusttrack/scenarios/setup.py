@@ -10,7 +10,8 @@ __all__ = ["Setup"]
 class Setup(NamedTuple):
     """Everything a run needs: ``simulate(controller, state0, plant=plant, **sim)``.
 
-    governor : the ``thrusttrack.laws.governor.Governor`` of a guaranteed scenario (its
+    governor : the ``thrusttrack.laws.governor.Governor`` of a guaranteed scenario (a
+    ``thrusttrack.laws.schedule.ScheduledGovernor`` with ``governor.replan``; its
     controller then tracks the governed reference of ``state0`` and ``sim`` has its ext0),
     or None. Other initial states need their own plan (``governor.plan``).
     """
