@@ -28,7 +28,7 @@ REPLAN = (5.0, 10.0, 15.0, 20.0, 30.0)
 @pytest.fixture(scope="module")
 def sched():
     setup = tt.scenarios.load("nanosat-bounded").build()
-    gov = Governor(LIMITS, points=2048)
+    gov = Governor(LIMITS)
     one = gov.plan(setup.controller, setup.state0)
     plan = ScheduledGovernor(gov, REPLAN).plan(setup.controller, setup.state0)
     return setup, one, plan
@@ -94,8 +94,9 @@ def test_sampled_states_of_each_segment_stay_inside_its_bound_and_the_limits(sch
 
 def test_flight_never_leaves_the_limits_and_settles_sooner(sched):
     """The default back end (generated C) and JAX fly the sequence to the same numbers; the
-    unclipped command never leaves the limits, V2 stays below each segment's level from its
-    start, and the error is < 1 cm sooner than with the single plan (39.4 s, docs/bounded.md §5)."""
+    unclipped command never leaves the limits, V2 stays below each segment's level on that
+    segment (RK4's step across a switch, where ü jumps, adds its own error to V2 there: the
+    continuous loop's V2 does not grow), and the error is < 1 cm sooner than with the single plan (39.4 s, docs/bounded.md §5)."""
     setup, one, plan = sched
     runs = {}
     for b in (tt.Backend.AUTO, tt.Backend.JAX):
@@ -108,10 +109,10 @@ def test_flight_never_leaves_the_limits_and_settles_sooner(sched):
     np.testing.assert_allclose(a.p, j.p, rtol=0, atol=1e-9)
     assert np.all(np.abs(a.torque_cmd) <= 0.01) and a.u.min() > 0.01 and a.u.max() < 1.0
     assert a.saturation()["torque_any"] == 0.0
-    starts = np.asarray(plan.reference.starts)
+    starts = list(np.asarray(plan.reference.starts)) + [np.inf]
     for k, cert in enumerate(plan.certificate.segments):
-        on = a.t >= starts[k]
-        assert np.max(a.V[on]) <= cert.level, k
+        on = (a.t >= starts[k]) & (a.t < starts[k + 1])
+        assert np.max(a.V[on]) <= 0.5 * cert.level, k
     single = tt.simulate(one.controller, setup.state0, ext0=one.ext0, plant=setup.plant, t_final=80.0, dt=0.01)
     assert a.settle_time(0.01) < 0.8 * single.settle_time(0.01)
 

@@ -175,14 +175,16 @@ def reference_intervals(reference, params, *, t0, horizon, points):
 def interval_levels(k: BoundConstants, iv, spin: float, limits: Limits) -> np.ndarray:
     """Per entry of ``iv`` (horizon.Intervals), the largest Γ whose bound is within the limits for every
     G ∈ [G_lo, G_hi] (the torque bound decreases with G: its worst is at G_lo; u_hi at G_hi)."""
-    def ok(level):
-        lo = command_bound(k, iv.G_lo, iv.jerk, iv.snap, spin, level)
-        hi = command_bound(k, iv.G_hi, iv.jerk, iv.snap, spin, level)
-        return (np.all(lo.torque <= np.asarray(limits.torque_max), axis=-1) & (lo.thrust_lo >= limits.thrust_min)
-                & (hi.thrust_hi <= limits.thrust_max))
+    G_lo, G_hi, jerk, snap = (np.asarray(x, dtype=float) for x in (iv.G_lo, iv.G_hi, iv.jerk, iv.snap))
+    tmax, umin, umax = (np.asarray(x, dtype=float) for x in (limits.torque_max, limits.thrust_min, limits.thrust_max))
+
+    def ok(level):   # NumPy throughout: a JAX operand would dispatch every comparison as a JAX op
+        lo = command_bound(k, G_lo, jerk, snap, spin, level)
+        hi = command_bound(k, G_hi, jerk, snap, spin, level)
+        return np.all(lo.torque <= tmax, axis=-1) & (lo.thrust_lo >= umin) & (hi.thrust_hi <= umax)
     ok0 = ok(0.0)
-    lo = np.zeros_like(iv.G_lo)
-    hi = np.maximum(iv.G_lo, 0.0) / k.n1
+    lo = np.zeros_like(G_lo)
+    hi = np.maximum(G_lo, 0.0) / k.n1
     for _ in range(60):
         mid = 0.5 * (lo + hi)
         good = ok(0.5 * mid * mid)

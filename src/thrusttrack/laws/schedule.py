@@ -154,23 +154,28 @@ def check_replan(times, sample_period=0.0) -> tuple:
     return tuple(float(x) for x in ts)
 
 
-def _growth(params, H, refs_before, refs_after, ts) -> float:
-    """Σ‖H^{1/2} E Δr‖ over the switches (Δr: p … p⁽³⁾ after minus before, as evaluated)."""
+def _growth(params, H, segs) -> float:
+    """Σ‖H^{1/2} E Δr‖ over the switches of the GovernedReference segments ``segs`` (Δr: p … p⁽³⁾
+    of the new segment at its start minus the running one's there, closed form; p_d cancels)."""
     E = jump_map(params)
     w, U = np.linalg.eigh(H)
     Hh = U @ np.diag(w ** 0.5) @ U.T
     out = 0.0
-    for a, b, t in zip(refs_before, refs_after, ts):
-        d = np.asarray(b.derivatives(t))[:4] - np.asarray(a.derivatives(t))[:4]
-        out += float(np.linalg.norm(Hh @ E @ d.reshape(12)))
+    for a, b in zip(segs, segs[1:]):
+        tau = jnp.asarray([float(b.t0) - float(a.t0)])
+        before = np.asarray(correction_derivatives(float(a.sigma), jnp.asarray(a.q), tau))[0, :4]
+        after = np.asarray(correction_derivatives(float(b.sigma), jnp.asarray(b.q), jnp.zeros(1)))[0, :4]
+        out += float(np.linalg.norm(Hh @ E @ (after - before).reshape(12)))
     return out
 
 
-def replan_batch(governor: Governor, controller, plans, times, *, spins, t0=0.0) -> list:
+def replan_batch(governor: Governor, controller, plans, times, *, spins, t0=0.0, points=None) -> list:
     """Each Plan of ``plans`` (None stays None) turned into a sequence of plans re-planned at
     t0 + ``times``: a Plan whose reference is a :class:`ScheduledReference` (K = len(times) + 1
     segments, the same K for every case) and whose certificate is a :class:`ScheduledCertificate`.
-    ``spins``: |e·ω(t0)| per case (the certified spin bound of every segment)."""
+    ``spins``: |e·ω(t0)| per case (the certified spin bound of every segment); ``points``: the
+    segments' certificate grid (default: the governor's)."""
+    points = governor.points if points is None else points
     times = check_replan(times, governor.sample_period)
     if not times:
         return list(plans)
@@ -224,7 +229,7 @@ def replan_batch(governor: Governor, controller, plans, times, *, spins, t0=0.0)
                         continue
                     ref = GovernedReference(desired, float(S[b, k]), Q[b, k], tk)
                     cert = certify(controller, governor.limits, ref, t0=tk, spin=sp[b], horizon=governor.horizon,
-                                   points=governor.points)
+                                   points=points)
                     if cert.level > 0:
                         chosen[b] = (ref, cert)
                         break
@@ -248,8 +253,7 @@ def replan_batch(governor: Governor, controller, plans, times, *, spins, t0=0.0)
         sched = ScheduledReference(desired, float(rs[0].sigma), np.asarray(rs[0].q), float(rs[0].t0),
                                    sigmas=[float(r.sigma) for r in rs], qs=np.stack([np.asarray(r.q) for r in rs]),
                                    starts=[float(r.t0) for r in rs])
-        grow = _growth(params, H, [sched.segment(k - 1) for k in range(1, len(rs))],
-                       [sched.segment(k) for k in range(1, len(rs))], [float(r.t0) for r in rs[1:]])
+        grow = _growth(params, H, rs)
         low = min(float(c.level) for c in certs[i])
         room = np.sqrt(2.0 * low) - grow
         level = 0.5 * room * room if room > 0 else 0.0
@@ -267,18 +271,22 @@ def replan_batch(governor: Governor, controller, plans, times, *, spins, t0=0.0)
 class ScheduledGovernor:
     """A :class:`~thrusttrack.laws.governor.Governor` that re-plans at t0 + ``replan`` (s):
     :meth:`plan` and :meth:`plan_batch` as the Governor's, each plan then raised segment by
-    segment (:func:`replan_batch`). Other attributes are the wrapped governor's."""
+    segment (:func:`replan_batch`), each segment certified on ``points`` samples of its own
+    horizon (25/σ + 60 s). Other attributes are the wrapped governor's."""
 
     governor: Governor
     replan: tuple
+    points: int = 4096
 
     def __post_init__(self):
         if not isinstance(self.governor, Governor):
             raise ParameterError("governor", "must be a thrusttrack.laws.governor.Governor", self.governor)
         object.__setattr__(self, "replan", check_replan(self.replan, self.governor.sample_period))
+        if isinstance(self.points, bool) or not isinstance(self.points, (int, np.integer)) or self.points < 2:
+            raise ParameterError("ScheduledGovernor.points", "must be an integer ≥ 2", self.points)
 
     def __getattr__(self, name):
-        if name in ("governor", "replan"):
+        if name in ("governor", "replan", "points"):
             raise AttributeError(name)
         return getattr(self.governor, name)
 
@@ -287,7 +295,7 @@ class ScheduledGovernor:
         plans = self.governor.plan_batch(controller, states0, t0=t0)
         e = np.asarray(controller.params.e)
         spins = [abs(float(e @ np.asarray(s.w))) for s in states0]
-        return replan_batch(self.governor, controller, plans, self.replan, spins=spins, t0=t0)
+        return replan_batch(self.governor, controller, plans, self.replan, spins=spins, t0=t0, points=self.points)
 
     def plan(self, controller, state0, *, t0=0.0) -> Plan:
         """:meth:`Governor.plan` with the re-plans (ParameterError ``Governor.sigmas`` when no first plan)."""
