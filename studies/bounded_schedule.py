@@ -80,13 +80,15 @@ def breakdown(n):
 
 
 def quadrotor():
-    for replan in ((), (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0)):
-        sets = ["simulation.t_final=30"] + ([f"governor.replan=[{', '.join(map(str, replan))}]"] if replan else [])
+    every = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0)
+    for replan, top in (((), 2.0), (every, 2.0), (every, 5.0)):
+        sets = ["simulation.t_final=30", f"governor.sigma_max={top}"]
+        sets += [f"governor.replan=[{', '.join(map(str, replan))}]"] if replan else []
         setup = tt.scenarios.load("quadrotor-guaranteed", sets).build()
         res = tt.simulate(setup.controller, setup.state0, plant=setup.plant, **setup.sim)
         cert = setup.controller.trajectory
         sig = getattr(cert, "sigmas", None)
-        print(f"replan {replan or 'none'}: σ {np.asarray(sig).round(3).tolist() if sig is not None else float(cert.sigma)}, "
+        print(f"replan {replan or 'none'}, sigma_max {top}: σ {np.asarray(sig).round(3).tolist() if sig is not None else float(cert.sigma)}, "
               f"settle {res.settle_time(0.01):.4g} s, max |τ_cmd| {np.abs(res.torque_cmd).max(axis=0)}, "
               f"u [{res.u.min():.4g}, {res.u.max():.4g}] N")
 
