@@ -272,11 +272,11 @@ class ScheduledGovernor:
     """A :class:`~thrusttrack.laws.governor.Governor` that re-plans at t0 + ``replan`` (s):
     :meth:`plan` and :meth:`plan_batch` as the Governor's, each plan then raised segment by
     segment (:func:`replan_batch`), each segment certified on ``points`` samples of its own
-    horizon (25/σ + 60 s). Other attributes are the wrapped governor's."""
+    horizon (25/σ + 60 s; 2048 by default). Other attributes are the wrapped governor's."""
 
     governor: Governor
     replan: tuple
-    points: int = 4096
+    points: int = 2048
 
     def __post_init__(self):
         if not isinstance(self.governor, Governor):
