@@ -3,6 +3,7 @@ sequence of certified plans (laws/schedule.py).
 
     python studies/bounded_schedule.py breakdown N    # the first N cases of §6's sweep (seed 2026)
     python studies/bounded_schedule.py quadrotor      # quadrotor-guaranteed with the re-plans
+    python studies/bounded_schedule.py switch         # V2 after a switch against RK4's step (the integrator's error)
 
 breakdown: per case, the single plan's σ and its settle time computed from the applied reference
 alone (V2 ≡ 0 in the nominal model, so the error is exactly |c(t)|), the time at which the next
@@ -93,11 +94,23 @@ def quadrotor():
               f"u [{res.u.min():.4g}, {res.u.max():.4g}] N")
 
 
+def switch():
+    setup = tt.scenarios.load("nanosat-guaranteed", ["governor.replan=[5, 10, 15, 20, 30]"]).build()
+    print("σ per segment", np.asarray(setup.controller.trajectory.sigmas).tolist())
+    for dt in (0.02, 0.01, 0.005, 0.0025):
+        res = tt.simulate(setup.controller, setup.state0, plant=setup.plant, t_final=40.0, dt=dt, ext0=setup.sim["ext0"])
+        i = int(np.searchsorted(res.t, 15.0 - 1e-9))
+        print(f"dt = {dt:g} s: V2 just before the 15 s switch {res.V[i - 1]:.3g}, just after {res.V[i + 1]:.3g}, "
+              f"max over 40 s {res.V.max():.3g}")
+
+
 if __name__ == "__main__":
     what = sys.argv[1] if len(sys.argv) > 1 else "breakdown"
     if what == "breakdown":
         breakdown(int(sys.argv[2]) if len(sys.argv) > 2 else 50)
     elif what == "quadrotor":
         quadrotor()
+    elif what == "switch":
+        switch()
     else:
-        raise SystemExit(f"unknown study {what!r}: breakdown N | quadrotor")
+        raise SystemExit(f"unknown study {what!r}: breakdown N | quadrotor | switch")
