@@ -146,3 +146,21 @@ def test_the_scenario_key_is_checked_and_used():
     setup = tt.scenarios.load("nanosat-guaranteed", ["governor.replan=[5, 10]", "governor.sigma_min=0.2"]).build()
     assert isinstance(setup.governor, ScheduledGovernor) and isinstance(setup.controller.trajectory, ScheduledReference)
     assert np.asarray(setup.controller.trajectory.starts).tolist() == [0.0, 5.0, 10.0]
+
+
+def test_the_sweep_flies_the_sequence_of_plans(tmp_path):
+    """`thrusttrack sweep` with governor.replan (docs/bounded.md §6): every case planned as a
+    sequence (one compiled batch of ScheduledReferences), no step with the unclipped command
+    outside the limits, no clip, and sooner than the same cases with one plan."""
+    from thrusttrack import sweep
+
+    spec = sweep.SweepSpec(n=4, seed=2026, chunk=4, position_error=3.0, body_rate=0.05)
+    short = ["simulation.t_final=90", "simulation.dt=0.02", "governor.sigma_min=0.02"]
+    s = sweep.run_sweep(tt.scenarios.load("nanosat-guaranteed", short + ["governor.replan=[10, 20, 30, 45]"]), spec,
+                        str(tmp_path / "s")).rows
+    one = sweep.run_sweep(tt.scenarios.load("nanosat-guaranteed", short), spec, str(tmp_path / "o")).rows
+    assert s["planned"].all() and np.all(s["level"] > 0)
+    assert np.all(s["torque_violation_steps"] == 0) and np.all(s["thrust_violation_steps"] == 0)
+    assert np.all(s["clip_time"] == 0.0) and np.all(s["peak_torque_cmd"] <= 0.01)
+    np.testing.assert_array_equal(s["sigma"], one["sigma"])           # the same first plans
+    assert np.all(s["settle_time"] <= one["settle_time"]) and np.median(s["settle_time"]) < 0.8 * np.median(one["settle_time"])
