@@ -244,6 +244,12 @@ def _governed(cfg, controller, limits, state0):
     obs = controller.params.observer
     with _section("governor"):
         governor = Governor(limits, sigmas=tuple(float(x) for x in np.round(sig, 12)), u0=gv.get("u0"))
+        if gv.get("replan"):   # a sequence of certified plans (docs/bounded.md §4.1)
+            if "uncertainty" in gv:
+                raise ScenarioError("governor.replan", "is not certified with [governor.uncertainty] (docs/bounded.md "
+                                    "§12 certifies one plan with the observer): give one or the other", gv["replan"])
+            from ..laws.schedule import ScheduledGovernor
+            governor = ScheduledGovernor(governor, tuple(gv["replan"]))
         plan = governor.plan(controller if obs is None else controller.with_params(observer=None), state0)
     if "uncertainty" not in gv:
         return plan.controller, governor, plan.ext0

@@ -358,6 +358,9 @@ def _post_governor(t: dict):
         for key in ("sigma_max", "sigma_min", "sigma_step"):
             t.pop(key, None)
         return
+    r = t.get("replan")
+    if r is not None and not all(b > a for a, b in zip(r, r[1:])):
+        raise ScenarioError("governor.replan", "must be strictly increasing times > 0 (s after t0)", r)
     if not t["sigma_min"] <= t["sigma_max"]:
         raise ScenarioError("governor.sigma_min", f"must be ≤ governor.sigma_max = {t['sigma_max']:g} 1/s", t["sigma_min"])
 
@@ -757,7 +760,7 @@ SCHEMA = Table(doc="a thrusttrack scenario", post=_post_top, fields={
         "thrust_max": Number(units="N", lo=0.0, lo_open=True, default=OPTIONAL, doc="u ≤ thrust_max"),
     }),
     "governor": Table(default=OPTIONAL, post=_post_governor,
-                      exclusive=tuple(("erg", k) for k in ("sigma_max", "sigma_min", "sigma_step", "u0")),
+                      exclusive=tuple(("erg", k) for k in ("sigma_max", "sigma_min", "sigma_step", "u0", "replan")),
                       doc="the guaranteed mode (docs/bounded.md): the law tracks a governed reference on which its "
                           "unclipped commands are proved within [limits] (needs torque_max, thrust_min, thrust_max)", fields={
         "sigma_max": Number(units="1/s", lo=0.0, lo_open=True, default=1.0, doc="the fastest governor rate tried"),
@@ -787,6 +790,9 @@ SCHEMA = Table(doc="a thrusttrack scenario", post=_post_top, fields={
             "eta": Number(units="m", lo=0.0, lo_open=True, default=0.05, doc="the navigation field's smoothing radius"),
             "spin": Number(units="rad/s", lo=0.0, default=0.0, doc="the |e·ω| bound the command bound is taken at"),
         }),
+        "replan": NumberList(units="s", lo=0.0, lo_open=True, default=OPTIONAL,
+                             doc="times after t0 at which the governor raises σ if a faster plan is certified "
+                                 "from there (strictly increasing; absent: one plan)"),
     }),
     "simulation": Table(post=_post_simulation, doc="the horizon and the step", fields={
         "t_final": Number(units="s", lo=0.0, lo_open=True, doc="horizon (from t = 0)"),

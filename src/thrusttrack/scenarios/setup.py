@@ -22,7 +22,8 @@ class Setup(NamedTuple):
 
     rotors : a :class:`RotorRun` when the scenario has [plant.rotors] (``plant`` is then a
     ``thrusttrack.rotors.RotorPlant``), else None.
-    governor : the ``thrusttrack.laws.governor.Governor`` of a guaranteed scenario (its
+    governor : the ``thrusttrack.laws.governor.Governor`` of a guaranteed scenario (a
+    ``thrusttrack.laws.schedule.ScheduledGovernor`` with ``governor.replan``; its
     controller then tracks the governed reference of ``state0`` and ``sim`` has its ext0),
     or None. Other initial states need their own plan (``governor.plan``).
     """
