@@ -151,9 +151,8 @@ def test_the_scenario_key_is_checked_and_used():
         tt.scenarios.load("nanosat-guaranteed", ["governor.replan=[5, 10]", "governor.uncertainty={force = 1e-4}",
                                                  "controller.observer={gain = 1.0}"]).build()
     assert e.value.field == "governor.replan" and "one plan with the observer" in str(e.value)
-    with pytest.raises(ParameterError) as e:
-        tt.scenarios.load("quadrotor-erg", ["governor.replan=[5, 10]"])
-    assert e.value.field.startswith("governor.")
+    # re-planning is the plan's: an override of it on the feedback form switches back to the plan (as sigma_max)
+    assert "erg" not in tt.scenarios.load("quadrotor-erg", ["governor.replan=[5, 10]"]).config["governor"]
 
 
 def test_the_sweep_flies_the_sequence_of_plans(tmp_path):
