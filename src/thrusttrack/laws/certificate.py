@@ -53,6 +53,7 @@ from . import horizon as _horizon
 from .hold import hold_maps, hold_terms, window_max, window_min
 from .uncertainty import Uncertainty, accel_constants, uncertainty_terms
 from .params import LawParams
+from .bisect import largest_true
 
 __all__ = ["ErrorMaps", "ReferenceBounds", "sampling", "CommandBound", "Certificate", "Coverage", "certify", "error_maps",
            "command_bound", "levels", "within", "BoundConstants", "bound_constants",
@@ -613,15 +614,7 @@ def largest_sample_period(controller, limits: Limits, reference, *, t0=0.0, spin
     def ok(h):
         return certify(controller, limits, reference, t0=t0, spin=spin, horizon=horizon, points=points,
                        sample_period=h, thrust_period=min(float(thrust_period), h)).level > 0
-    lo, hi = 1e-9, float(h_max)
-    if ok(hi):
-        return hi
-    if not ok(lo):
-        return 0.0
-    for _ in range(int(iterations)):
-        mid = np.sqrt(lo * hi)
-        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
-    return float(lo)
+    return largest_true(ok, 1e-9, float(h_max), iterations)
 
 
 LEVEL_GRID = 241     # candidate levels of the uncertain certificate: Γ_top·10^(−12 j/240)
@@ -688,12 +681,4 @@ def largest_uncertainty(controller, limits: Limits, reference, uncertainty, *, t
     def ok(s):
         return certify(controller, limits, reference, t0=t0, spin=spin, horizon=horizon, points=points,
                        uncertainty=unc.scaled(s)).level > 0
-    lo, hi = 1e-9, float(s_max)
-    if ok(hi):
-        return hi
-    if not ok(lo):
-        return 0.0
-    for _ in range(int(iterations)):
-        mid = np.sqrt(lo * hi)
-        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
-    return float(lo)
+    return largest_true(ok, 1e-9, float(s_max), iterations)

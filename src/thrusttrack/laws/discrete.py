@@ -41,6 +41,7 @@ from ..plant import Limits
 from .certificate import (Certificate, Coverage, ReferenceBounds, bound_constants, check_scope, command_bound,
                           decay_rate, error_maps, levels, sampling, within)
 from .hold import hold_maps, hold_terms, window_max, window_min
+from .bisect import largest_true
 
 __all__ = ["SampledMaps", "sampled_maps", "DiscreteCertificate", "certify_sampled", "largest_certified_period",
            "remainder_bound"]
@@ -241,12 +242,4 @@ def largest_certified_period(controller, limits: Limits, reference, *, thrust_pe
 
     def ok(h):
         return certify_sampled(controller, limits, reference, h, thrust_period=min(float(thrust_period), h), **kw).level > 0
-    lo, hi = 1e-6, h_max
-    if ok(hi):
-        return hi
-    if not ok(lo):
-        return 0.0
-    for _ in range(int(iterations)):
-        mid = np.sqrt(lo * hi)
-        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
-    return float(lo)
+    return largest_true(ok, 1e-6, h_max, iterations)

@@ -53,6 +53,7 @@ from .extension import coerce_ext
 from .hold import hold_maps
 from .observer import Observer, estimate
 from .uncertainty import Uncertainty, accel_constants
+from .bisect import largest_true
 
 __all__ = ["ObservedMaps", "observed_maps", "SetTerms", "set_terms", "BoundCurve", "bound_curve",
            "ObservedCertificate", "certify_observed", "largest_observed", "best_gains", "LEVELS"]
@@ -418,15 +419,7 @@ def largest_observed(controller, limits, reference, direction: Uncertainty, *, r
     def ok(s):
         return certify_observed(controller, limits, reference, direction.scaled(s), rate=s * rate,
                                 torque_rate=s * torque_rate, **kw).level > 0
-    lo, hi = 1e-9, float(s_max)
-    if ok(hi):
-        return hi
-    if not ok(lo):
-        return 0.0
-    for _ in range(int(iterations)):
-        mid = np.sqrt(lo * hi)
-        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
-    return float(lo)
+    return largest_true(ok, 1e-9, float(s_max), iterations)
 
 
 def best_gains(controller, limits, reference, direction: Uncertainty, gains, torque_gains=(None,), **kw):
