@@ -10,8 +10,12 @@
   by ``--crazyflow-python`` (crazyflow pins its own jax), or skipped with the reason;
 * the ratios of issue 24 item 4.
 
-``plant``: the plant of the batch, a name in :data:`PLANTS` (the hook for the rotor-level
-plant of issue 24 item 1: add its factory there; "rigid" is the controller's own model).
+``plant``: the plant of the batch, a name in :data:`PLANTS` ("rigid" is the controller's own
+model), or ``"rotors"``: the rotor-level plant (:func:`rotor_run`, issue 24 items 4 and 6),
+``simulate_rotors_batch`` on RotorPy's Crazyflie under RotorPyController's design (100 Hz,
+RK4 at 2 kHz: 20 substeps per control sample), C and XLA at N = 100, 1 000, 10 000, the FLOPs
+of one control sample, the fraction of the peak, and RotorPy's own ``Environment.run`` on
+the same physics and controller (one vehicle) side by side.
 """
 
 from __future__ import annotations
@@ -102,6 +106,8 @@ def crazyflow(python, n, steps, repeats, config):
 
 
 def run(repeats, quick, row, peak, crazyflow_python=None, plant="rigid"):
+    if plant == "rotors":
+        return rotor_run(repeats, quick, row, peak)
     import run as R
     ctrl = R.nominal()
     (flops, trans), (flops_fold, _) = step_flops(ctrl)
@@ -149,4 +155,148 @@ def run(repeats, quick, row, peak, crazyflow_python=None, plant="rigid"):
     for k, v in ratios.items():
         t = TARGETS.get(k)
         print(f"  {k:44s} {v:10.3g}" + ("" if t is None else f"   target ≥ {t:g} {'met' if v >= t else 'MISSED'}"))
+    return out
+
+
+# -- the rotor-level plant (``--plant rotors``) ------------------------------------------
+
+def rotor_setup():
+    """(RotorControl, plant, Hover trajectory, start states factory, RotorPyController, CF params)."""
+    import warnings
+    import thrusttrack as tt
+    from thrusttrack import so3
+    from thrusttrack.integrations.rotorpy import RotorPyController
+    from thrusttrack.rotors import RotorParams
+    from thrusttrack.rotors.loop import RotorPlant
+    from rotorpy.vehicles.crazyflie_params import quad_params as CF
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rpc = RotorPyController(CF, backend="jax", sample_rate=100.0)
+    ctrl = rpc.rotor_control()
+    plant = RotorPlant(RotorParams.from_rotorpy(CF))
+    target = np.array([0.0, 0.0, 1.0])
+
+    def states(n, seed=3):
+        out = []
+        for i in range(n):
+            rng = np.random.default_rng([seed, i])
+            d = rng.normal(size=3)
+            p = target + d / np.linalg.norm(d) * 0.5 * rng.uniform() ** (1 / 3)
+            out.append(tt.State(p, np.zeros(3), so3.random_rotation(rng, max_angle=np.radians(30.0)), np.zeros(3)))
+        return out
+
+    return ctrl, plant, tt.trajectories.Hover(target), states, rpc, CF
+
+
+def rotor_sample_flops(ctrl, plant, traj, s0):
+    """XLA's cost analysis of one control sample of one vehicle (the controller, the mixer, the
+    record, its fold and the 20 RK4 substeps written out: XLA counts a loop's body once), and
+    of one RK4 substep alone."""
+    from thrusttrack import summary as sm
+    from thrusttrack.rotors.dynamics import rotor_rk4
+    from thrusttrack.rotors import RotorState
+    from thrusttrack.rotors.loop import initial_inner, sample_fn
+
+    dt, n_sub = 1.0 / (20.0 * ctrl.sample_rate), 20
+    rp = plant.params
+    hover = np.sqrt(float(rp.mass) * float(rp.gravity) / (rp.n_rotors * float(rp.k_eta)))
+    x0 = RotorState(*(jnp.asarray(x) for x in s0), jnp.full(rp.n_rotors, hover))
+    J_inv = jnp.linalg.inv(plant.params.inertia)
+
+    def one(params, consts, traj, plant, inner, acc):
+        step = sample_fn(ctrl.law, ctrl.desired_force, ctrl.layout, params, consts, traj, plant, J_inv,
+                         jnp.asarray(0.0), jnp.asarray(dt), n_sub, unroll=n_sub)
+        alive = inner[1]
+        inner, rec = step(inner, jnp.asarray(7, jnp.int32), None, jnp.asarray(True))
+        return inner, sm.fold(acc, rec, alive, 0.01, jnp)
+
+    def cost(fn, *args):
+        ca = jax.jit(fn).lower(*args).compile().cost_analysis()
+        ca = ca[0] if isinstance(ca, (list, tuple)) else ca
+        return float(ca.get("flops", float("nan"))), float(ca.get("transcendentals", 0.0))
+
+    inner = initial_inner(ctrl.layout, x0)
+    sample = cost(one, ctrl.params, ctrl.consts, traj, plant, inner, sm.fold_init(jnp, jnp.float64))
+    sub = cost(lambda pl, x: rotor_rk4(pl.params, x, x.speeds, pl.wind, dt, J_inv), plant, x0)
+    return sample, sub
+
+
+def rotor_batch(ctrl, plant, traj, states, n, T, backend, repeats):
+    from thrusttrack.rotors.loop import simulate_rotors_batch
+    s = states(n)
+    kw = dict(t_final=T, summary_only=True, backend=backend)
+    _, alive, _, ct, rt = simulate_rotors_batch(ctrl, traj, plant, s, **kw)
+    runs = [simulate_rotors_batch(ctrl, traj, plant, s, **kw)[4] for _ in range(repeats)]
+    med = float(np.median(runs))
+    samples = int(round(T * ctrl.sample_rate)) * n
+    return dict(vehicle_samples_per_s=samples / med, best=samples / float(np.min(runs)),
+                vehicle_substeps_per_s=20 * samples / med, sim_s_per_wall_s=n * T / med,
+                first_call_s=ct + rt, compile_s=ct, ok=int(np.sum(alive)), repeats=len(runs))
+
+
+def rotorpy_environment(rpc, CF, T, repeats):
+    """RotorPy's Environment.run (its Multirotor, solve_ivp at its defaults, 100 Hz) flying
+    the same controller (RotorPyController, its default back end) on the same vehicle."""
+    import time
+    import warnings
+    import thrusttrack as tt
+    from rotorpy.environments import Environment
+    from rotorpy.vehicles.multirotor import Multirotor
+    from thrusttrack.integrations.rotorpy import RotorPyController, RotorPyTrajectory, initial_state
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ctl = RotorPyController(CF, sample_rate=100.0)
+    s0 = tt.State([0.2, -0.1, 0.8], np.zeros(3), np.eye(3), np.zeros(3))
+    ts = []
+    for _ in range(repeats):
+        ctl.reset()
+        env = Environment(vehicle=Multirotor(CF, initial_state=initial_state(s0, CF), control_abstraction="cmd_motor_speeds"),
+                          controller=ctl, trajectory=RotorPyTrajectory(tt.trajectories.Hover([0.0, 0.0, 1.0])),
+                          sim_rate=100.0)
+        tic = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            env.run(t_final=T, terminate=False, plot=False, animate_bool=False, verbose=False)
+        ts.append(time.perf_counter() - tic)
+    wall = float(np.median(ts))
+    return dict(sim_s_per_wall_s=T / wall, wall_s=wall, min_wall_s=float(np.min(ts)), repeats=repeats,
+                controller_backend=str(ctl.backend))
+
+
+def rotor_run(repeats, quick, row, peak):
+    """Section (f) on the rotor plant (``--plant rotors``)."""
+    import os
+    ctrl, plant, traj, states, rpc, CF = rotor_setup()
+    (flops, trans), (sub_flops, _) = rotor_sample_flops(ctrl, plant, traj, states(1)[0])
+    row("f rotors", "one control sample (20 RK4 substeps)", "FLOPs per vehicle-sample", flops, "flop",
+        note=f"XLA cost analysis, substeps written out; transcendentals {trans:.0f}; one substep {sub_flops:.0f}")
+    out = {"plant": "rotors", "flops_per_sample": flops, "flops_per_substep": sub_flops, "peak": peak,
+           "thrusttrack": {}, "loadavg_before": os.getloadavg()}
+    sizes = ((100, 1.0), (1000, 1.0), (10_000, 0.5 if quick else 1.0))
+    for n, T in sizes:
+        for backend in ("c", "jax"):
+            r = rotor_batch(ctrl, plant, traj, states, n, T, backend, max(2, repeats // 2 if n == 10_000 else repeats))
+            out["thrusttrack"][f"{backend}_{n}"] = r
+            case = f"rotors {backend.upper()}, N = {n}"
+            row("f rotors", case, "vehicle-samples/s", r["vehicle_samples_per_s"], "1/s", minimum=r["best"],
+                repeats=r["repeats"], note=f"{r['ok']}/{n} alive; ×20 substeps = {r['vehicle_substeps_per_s']:.3g} "
+                f"RK4 steps/s; {r['sim_s_per_wall_s']:.3g} vehicle-s per s; first call {r['first_call_s']:.2f} s")
+            row("f rotors", case, "fraction of peak", flops * r["vehicle_samples_per_s"] / peak, "",
+                note=f"{flops:.0f} flop × samples/s ÷ {peak:.3g} flop/s")
+    env = rotorpy_environment(rpc, CF, 2.0 if quick else 5.0, 2 if quick else 3)
+    out["rotorpy_environment"] = env
+    row("f rotors", "RotorPy Environment.run, 1 vehicle", "vehicle-s per wall s", env["sim_s_per_wall_s"], "s/s",
+        repeats=env["repeats"], note=f"RotorPyController ({env['controller_backend']}), Multirotor, solve_ivp defaults")
+    th = out["thrusttrack"]
+    ratios = {f"c_vs_xla_{n}": th[f"c_{n}"]["vehicle_samples_per_s"] / th[f"jax_{n}"]["vehicle_samples_per_s"]
+              for n, _ in sizes}
+    ratios["fraction_of_peak_c_10000"] = flops * th["c_10000"]["vehicle_samples_per_s"] / peak
+    ratios["fraction_of_peak_xla_10000"] = flops * th["jax_10000"]["vehicle_samples_per_s"] / peak
+    ratios["c_10000_vs_environment_run_per_vehicle_s"] = th["c_10000"]["sim_s_per_wall_s"] / env["sim_s_per_wall_s"]
+    out["ratios"] = ratios
+    out["loadavg_after"] = os.getloadavg()
+    for k, v in ratios.items():
+        print(f"  {k:44s} {v:10.3g}")
     return out

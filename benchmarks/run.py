@@ -442,7 +442,8 @@ def main(argv=None):
     ap.add_argument("--profile", action="store_true", help="also break one closed-loop step into its parts")
     ap.add_argument("--crazyflow-python", default=None, help="section (f): a Python with crazyflow 0.4.0 "
                     "(default: this one, if it has crazyflow; else the crazyflow rows are skipped)")
-    ap.add_argument("--plant", default="rigid", help="section (f): the batch's plant (batch_perf.PLANTS)")
+    ap.add_argument("--plant", default="rigid", help="section (f): the batch's plant (batch_perf.PLANTS), or "
+                    "'rotors': the rotor-level plant (simulate_rotors_batch) and RotorPy's Environment.run")
     args = ap.parse_args(argv)
     repeats = args.repeats or (2 if args.quick else 5)
     sections = set(args.sections.split(","))

@@ -36,14 +36,15 @@ def body_wrench(rp, w, speeds, airspeed_b):
     local = airspeed_b[None, :] + jnp.cross(w[None, :], pos)          # (n, 3): each hub's airspeed
     s2 = speeds**2
     lift = rp.k_eta * s2 + rp.k_h * (local[:, 0]**2 + local[:, 1]**2)
-    thrust = jnp.zeros_like(local).at[:, 2].set(lift)                  # (n, 3), along body z
+    zero = jnp.zeros_like(lift)                                         # (no scatter: the generated C has none)
+    thrust = jnp.stack([zero, zero, lift], axis=1)                      # (n, 3), along body z
     drag_rotor = -speeds[:, None] * (jnp.stack([rp.k_d, rp.k_d, rp.k_z]) * local)     # H force at each hub
     flap = -rp.k_flap * speeds[:, None] * jnp.stack([local[:, 1], -local[:, 0], jnp.zeros_like(s2)], axis=1)
     speed_b = (airspeed_b[0]**2 + airspeed_b[1]**2 + airspeed_b[2]**2) ** 0.5
     parasitic = -speed_b * (rp.c_d * airspeed_b)
     F_hub = thrust + drag_rotor
     yaw = rp.rotor_dir * (rp.k_m * s2)
-    M = jnp.sum(jnp.cross(pos, F_hub), axis=0) + jnp.sum(flap, axis=0) + jnp.zeros(3).at[2].set(jnp.sum(yaw))
+    M = jnp.sum(jnp.cross(pos, F_hub), axis=0) + jnp.sum(flap, axis=0) + jnp.stack([0.0, 0.0, jnp.sum(yaw)])
     return jnp.sum(F_hub, axis=0) + parasitic, M
 
 
@@ -55,7 +56,7 @@ def rotor_derivative(rp, s: RotorState, cmd_speeds, wind, J_inv=None) -> RotorSt
     airspeed_b = s.R.T @ (s.v - wind)
     F, M = body_wrench(rp, s.w, s.speeds, airspeed_b)
     J = rp.inertia
-    acc = (jnp.zeros(3).at[2].set(-rp.mass * rp.gravity) + s.R @ F) / rp.mass
+    acc = (jnp.stack([0.0, 0.0, -rp.mass * rp.gravity]) + s.R @ F) / rp.mass
     rhs = M - jnp.cross(s.w, J @ s.w)
     wdot = jnp.linalg.solve(J, rhs) if J_inv is None else J_inv @ rhs
     return RotorState(s.v, acc, s.R @ so3.hat(s.w), wdot, (cmd - s.speeds) / rp.tau_m)

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import summary as sm
+from ..backend import Backend, coerce_backend
 from .._pytree import pytree_dataclass
 from .._validate import finite_array, finite_scalar
 from ..body import State, check_state
@@ -31,7 +32,7 @@ from ..result import SimResult
 from ..simulate.spec import RunSpec
 from .control import Consts, Layout, controller_step
 from .dynamics import RotorState, rotor_rk4
-from .noise import MocapNoise, key_of, measure
+from .noise import MocapNoise, draws, key_of, perturb
 from .params import RotorParams
 
 __all__ = ["RotorPlant", "RotorControl", "run_rotors", "simulate_rotors", "simulate_rotors_batch", "rotor_control"]
@@ -81,24 +82,19 @@ def rotor_control(controller, consts: Consts, *, sample_rate, lag_compensation=T
     return RotorControl(controller.law, controller.desired_force, layout, controller.params, consts, rate)
 
 
-def run_rotors(law_fn, desired_force, layout: Layout, params, consts, traj, plant: RotorPlant, state0: RotorState,
-               key, t0, dt, spec: RunSpec, settle_tol=0.01, noisy: bool = False):
-    """Pure closed-loop run on the rotor plant; returns (records, alive, t_fail) as
-    :func:`thrusttrack.simulate.run` (records with a leading time axis when
-    ``spec.records``; ``"summary"`` when ``spec.summary``), the records also holding
-    ``rotor_speeds`` (n,), ``rotor_cmd`` (n,) and ``clipped`` (the mixer changed the command).
-    ``spec.n_sub`` plant steps of ``dt`` per control sample. Static: law_fn, desired_force,
-    layout, spec, noisy (the controller measures through ``plant.noise`` with ``key``)."""
+def sample_fn(law_fn, desired_force, layout: Layout, params, consts, traj, plant: RotorPlant, J_inv, t0, dt,
+              n_sub: int, unroll: int = 1):
+    """One control sample of the closed loop: ``sample(inner, j, draw, live) -> (inner',
+    record)``, inner = ((state, controller carry, T at the previous call), alive, t_fail).
+    The controller at sample j (the first call starts its states) measures the state
+    perturbed by ``draw`` (the sample's (4, 3) mocap normals, :func:`.noise.draws`; None:
+    the exact state); the record is of (t_j, state); the plant goes from t_j to t_{j+1}
+    under the call's rotor commands, kept when ``live`` (a traced bool) and finite. Both
+    the XLA loop (:func:`run_rotors`) and the generated C (:mod:`.c_run`) run it."""
     rp = plant.params
     c = consts
-    t0 = jnp.asarray(t0, dtype=jnp.float64)
-    dt = jnp.asarray(dt, dtype=jnp.float64)
-    J_inv = jnp.linalg.inv(rp.inertia)
     rate = 1.0 / c.h
-    n_sub = spec.n_sub
     T_of = lambda s: c.f_to_TM[0] @ (c.k_eta * s.speeds**2)   # noqa: E731  (the measured rotor thrust, as the adapter)
-
-    n_total = spec.n_records * spec.record_every      # samples; the record at n_total closes the run
 
     def record(t, s, ref, T, out):
         p_d, v_d = traj.tracked(t, ref)
@@ -113,31 +109,57 @@ def run_rotors(law_fn, desired_force, layout: Layout, params, consts, traj, plan
             rec["obs"] = out.ext.obs
         return rec
 
-    def sample(inner, j):
-        """The controller at sample j (the first call starts its states), the record of
-        (t_j, state), and the plant from t_j to t_{j+1} under the call's rotor commands."""
-        s, ctl, T_prev, alive, t_fail = inner
+    def sample(inner, j, draw, live):
+        (s, ctl, T_prev), alive, t_fail = inner
         t = sm.grid_time(t0, j * n_sub, dt, jnp)
         ref = jax.lax.optimization_barrier(traj.reference(t))
         body = State(s.p, s.v, s.R, s.w)
-        meas = measure(plant.noise, key, j, rate, body) if noisy else body
+        meas = body if draw is None else perturb(plant.noise, draw, rate, body)
         T = T_of(s)
         first = j == 0
         out = controller_step(law_fn, desired_force, layout, first, params, c, meas, ref,
                               jnp.where(first, 0.0, c.h), T, jnp.where(first, T, T_prev), ctl)
         rec = record(t, s, ref, T, out)
         sn = jax.lax.fori_loop(0, n_sub, lambda i, x: rotor_rk4(rp, x, out.speed, plant.wind, dt, J_inv), s,
-                               unroll=spec.unroll)
+                               unroll=unroll)
         ok = jnp.all(jnp.array([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves(sn)]))
-        live = j < n_total                            # past the end: only the closing record
-        alive_n = alive & (ok | ~live)
+        alive_n = alive & (ok | ~live)                # past the end (not live): only the closing record
         t_fail = jnp.where(alive & ~alive_n, t, t_fail)
         keep = alive_n & live
         sn = jax.tree.map(lambda a, b: jnp.where(keep, a, b), sn, s)
         ctl_n = jnp.where(keep, jnp.concatenate(out.carry), ctl)
-        return (sn, ctl_n, jnp.where(keep, T, T_prev), alive_n, t_fail), rec
+        return ((sn, ctl_n, jnp.where(keep, T, T_prev)), alive_n, t_fail), rec
 
-    inner0 = (state0, jnp.zeros(layout.n_carry), jnp.zeros(()), jnp.asarray(True), jnp.asarray(jnp.nan, jnp.float64))
+    return sample
+
+
+def initial_inner(layout: Layout, state0: RotorState):
+    """The loop's ``inner`` at t0 (:func:`sample_fn`): the controller's states zero (its first call starts them)."""
+    return ((state0, jnp.zeros(layout.n_carry), jnp.zeros(())), jnp.asarray(True), jnp.asarray(jnp.nan, jnp.float64))
+
+
+def run_rotors(law_fn, desired_force, layout: Layout, params, consts, traj, plant: RotorPlant, state0: RotorState,
+               key, t0, dt, spec: RunSpec, settle_tol=0.01, noisy: bool = False, J_inv=None):
+    """Pure closed-loop run on the rotor plant; returns (records, alive, t_fail) as
+    :func:`thrusttrack.simulate.run` (records with a leading time axis when
+    ``spec.records``; ``"summary"`` when ``spec.summary``), the records also holding
+    ``rotor_speeds`` (n,), ``rotor_cmd`` (n,) and ``clipped`` (the mixer changed the command).
+    ``spec.n_sub`` plant steps of ``dt`` per control sample. Static: law_fn, desired_force,
+    layout, spec, noisy (the controller measures through ``plant.noise`` with ``key``).
+    ``J_inv``: the inertia's inverse (default: computed here)."""
+    rp = plant.params
+    t0 = jnp.asarray(t0, dtype=jnp.float64)
+    dt = jnp.asarray(dt, dtype=jnp.float64)
+    J_inv = jnp.linalg.inv(rp.inertia) if J_inv is None else J_inv
+    n_sub = spec.n_sub
+    step = sample_fn(law_fn, desired_force, layout, params, consts, traj, plant, J_inv, t0, dt, n_sub, spec.unroll)
+
+    n_total = spec.n_records * spec.record_every      # samples; the record at n_total closes the run
+
+    def sample(inner, j):
+        return step(inner, j, draws(key, j) if noisy else None, j < n_total)
+
+    inner0 = initial_inner(layout, state0)
     template = jax.eval_shape(lambda: sample(inner0, 0)[1])
     leaves_t, rec_td = jax.tree.flatten(template)
     sizes = [int(np.prod(x.shape)) for x in leaves_t]
@@ -154,7 +176,7 @@ def run_rotors(law_fn, desired_force, layout: Layout, params, consts, traj, plan
 
         def body(i, cc):
             inner, acc, packed = cc
-            alive = inner[3]
+            alive = inner[1]
             inner, rec = sample(inner, j0 + i)
             if spec.summary:
                 acc = sm.fold(acc, rec, alive & ((i == 0) | spec.fold_every) & (j0 + i <= n_total), settle_tol, jnp)
@@ -167,7 +189,7 @@ def run_rotors(law_fn, desired_force, layout: Layout, params, consts, traj, plan
     # n_records + 1 blocks: the last one's first sample is the record at t_end (its
     # plant steps are not taken: ``live``)
     (inner, acc), recs = jax.lax.scan(block, (inner0, acc0), jnp.arange(spec.n_records + 1, dtype=jnp.int32))
-    alive, t_fail = inner[3], inner[4]
+    alive, t_fail = inner[1], inner[2]
     out = {}
     if spec.records:
         parts = jnp.split(recs, np.cumsum(sizes)[:-1], axis=-1)
@@ -200,8 +222,15 @@ def _spec(control: RotorControl, t0, t_final, dt, record_every, **options) -> Ru
     return RunSpec.make(t0, t_final, dt, control.sample_rate, record_every, **options)
 
 
+def _backend(backend, who):
+    backend = coerce_backend(backend)
+    if backend is Backend.C_FLOAT32:
+        raise ParameterError("backend", f"{who} computes in float64: Backend.AUTO, Backend.JAX or Backend.C", backend)
+    return backend
+
+
 def simulate_rotors(control: RotorControl, trajectory, plant: RotorPlant, state0, *, t_final, dt=None, t0=0.0,
-                    rotor_speeds0=None, record_every=1, seed=0) -> SimResult:
+                    rotor_speeds0=None, record_every=1, seed=0, backend=Backend.AUTO) -> SimResult:
     """Fly ``control`` along ``trajectory`` on the rotor ``plant`` from ``state0`` (a
     tt.State; rotor speeds ``rotor_speeds0``, default hover) for ``t_final`` s.
 
@@ -209,13 +238,24 @@ def simulate_rotors(control: RotorControl, trajectory, plant: RotorPlant, state0
     them. record_every : records every k control samples. seed : the mocap noise's (with
     ``plant.noise``). Returns a SimResult (``meta['rotor_saturation']``: the fraction of
     samples at which the mixer changed the command; ``meta['rotor_speeds']``, ``meta['rotor_cmd']``:
-    (N, n) the rotor speeds and the commands at the records; ``meta['plant']`` = "rotors")."""
+    (N, n) the rotor speeds and the commands at the records; ``meta['plant']`` = "rotors").
+    backend : ``Backend.AUTO`` (default): the loop as generated C (:mod:`.c_run`) when a C
+    compiler is found and the program translates, else XLA with a BackendWarning saying
+    why; ``Backend.JAX``: XLA; ``Backend.C``: the C, a ParameterError naming ``backend``
+    if it cannot be built. ``SimResult.backend`` says which ran (docs/rotors.md)."""
     if not isinstance(plant, RotorPlant):
         raise ParameterError("plant", "must be a tt.rotors.RotorPlant", plant)
     dt = 1.0 / (20.0 * control.sample_rate) if dt is None else finite_scalar("dt", dt, positive=True)
     spec = _spec(control, t0, t_final, dt, record_every)
     s0 = _rotor_state(state0, plant, rotor_speeds0)
     key = jnp.asarray(key_of(seed))
+    backend = _backend(backend, "simulate_rotors")
+    if backend is not Backend.JAX:
+        from . import c_run   # the generator is imported when a run first uses it
+        ran = c_run.simulate_c(control, trajectory, plant, s0, key, float(t0), float(dt), spec, backend)
+        if ran is not None:
+            recs, alive, t_fail, ct, rt = ran
+            return _result(recs, alive, t_fail, dt, control.sample_rate, ct, rt, backend="c")
     args = (control.params, control.consts, trajectory, plant, s0, key, jnp.asarray(float(t0)), jnp.asarray(dt))
     compiled, ct = PROGRAMS.get(_run_one_jit, control.law, spec, args, desired_force=control.desired_force,
                                 layout=control.layout, noisy=plant.noise is not None)
@@ -223,7 +263,7 @@ def simulate_rotors(control: RotorControl, trajectory, plant: RotorPlant, state0
     recs, alive, t_fail = compiled(*args)
     recs = jax.tree.map(np.asarray, recs)
     rt = time.perf_counter() - tic
-    return _result(recs, bool(alive), float(t_fail), dt, control.sample_rate, ct, rt)
+    return _result(recs, bool(alive), float(t_fail), dt, control.sample_rate, ct, rt, backend="jax")
 
 
 def _run_one(law_fn, prm, c, traj, plant, s0, key, t0, dt, *, spec, desired_force, layout, noisy):
@@ -241,21 +281,24 @@ _run_one_jit = jax.jit(_run_one, static_argnames=_STATIC)
 _run_many_jit = jax.jit(_run_many, static_argnames=_STATIC)
 
 
-def _result(recs, alive, t_fail, dt, rate, ct, rt) -> SimResult:
+def _result(recs, alive, t_fail, dt, rate, ct, rt, backend) -> SimResult:
     meta = {"thrust_axis": [0.0, 0.0, 1.0], "plant": "rotors",
             "rotor_saturation": float(np.mean(recs["clipped"])), "rotor_speeds": recs["rotor_speeds"],
             "rotor_cmd": recs["rotor_cmd"]}
     return SimResult.from_records(recs, alive=alive, t_fail=t_fail, compile_time=ct, run_time=rt, dt=dt,
-                                  control_rate=rate, meta=meta)
+                                  control_rate=rate, meta=meta, backend=backend)
 
 
 def simulate_rotors_batch(control: RotorControl, trajectory, plants, states0, *, t_final, dt=None, t0=0.0,
-                          seeds=None, summary_only=True, record_every=1):
-    """Many rotor-plant closed loops at once (``jax.vmap`` of :func:`run_rotors`): one plant
-    (RotorPlant) or a list (stacked), ``states0`` a list of tt.State (hover rotor speeds),
-    ``seeds`` one noise seed per case (default 0, 1, …). Returns (the loop's output with a
-    leading batch axis, alive (B,), t_fail (B,), compile s, run s); ``summary_only``: the
-    summary only (no time axis)."""
+                          seeds=None, summary_only=True, record_every=1, backend=Backend.AUTO):
+    """Many rotor-plant closed loops at once: one plant (RotorPlant) or a list (stacked),
+    ``states0`` a list of tt.State (hover rotor speeds), ``seeds`` one noise seed per case
+    (default 0, 1, …). Returns (the loop's output with a leading batch axis, alive (B,),
+    t_fail (B,), compile s, run s); ``summary_only``: the summary only (no time axis).
+    backend : ``Backend.AUTO`` (default): generated C over lanes of vehicles on every core
+    (:mod:`.c_run`, :mod:`thrusttrack.simulate.c_batch`) when it can be built, else XLA
+    (``jax.vmap`` of :func:`run_rotors`) with a BackendWarning saying why;
+    ``Backend.JAX``: XLA; ``Backend.C``: the C or a ParameterError naming ``backend``."""
     from ..batch import stack
     states0 = list(states0)
     B = len(states0)
@@ -278,6 +321,14 @@ def simulate_rotors_batch(control: RotorControl, trajectory, plants, states0, *,
     S = stack([_rotor_state(s, p, None, f"states0[{i}]") for i, (s, p) in enumerate(zip(states0, plist))], "states0")
     P = stack(plist, "plants")
     K = jnp.asarray(np.stack([key_of(int(s)) for s in seeds]))
+    backend = _backend(backend, "simulate_rotors_batch")
+    if backend is not Backend.JAX:
+        from . import c_run   # the generator is imported when a batch first uses it
+        shared = not isinstance(plants, (list, tuple))
+        ran = c_run.batch_c(control, trajectory, plants if shared else P, shared, S, K, float(t0), float(dt), spec,
+                            backend)
+        if ran is not None:
+            return ran
     args = (control.params, control.consts, trajectory, P, S, K, jnp.asarray(float(t0)), jnp.asarray(dt))
     compiled, ct = PROGRAMS.get(_run_many_jit, control.law, spec, args, desired_force=control.desired_force,
                                 layout=control.layout, noisy=noisy)

@@ -21,7 +21,9 @@ from .._validate import per_axis
 from ..body import State
 from ..errors import ParameterError
 
-__all__ = ["MocapNoise", "ROTORPY_DEFAULT", "measure", "key_of"]
+__all__ = ["MocapNoise", "ROTORPY_DEFAULT", "measure", "key_of", "draws", "perturb", "N_DRAWS"]
+
+N_DRAWS = 12   # standard normals per sample: (4, 3), position, velocity, attitude, rate
 
 # MotionCapture's default mocap_params densities (m/√Hz, m/s/√Hz, rad/√Hz, rad/s/√Hz)
 ROTORPY_DEFAULT = dict(pos=0.0005, vel=0.005, att=0.0005, rate=0.0005)
@@ -50,10 +52,20 @@ def key_of(seed) -> np.ndarray:
     return np.asarray(jax.random.key_data(jax.random.PRNGKey(int(seed))))
 
 
+def draws(key, j):
+    """The standard normals (4, 3) of sample j (``key``: :func:`key_of` the case's seed)."""
+    k = jax.random.fold_in(jax.random.wrap_key_data(key), j)
+    return jax.random.normal(k, (4, 3), dtype=jnp.float64)
+
+
 def measure(noise: MocapNoise, key, j, rate, state: State) -> State:
     """The measured state at sample j (``key``: :func:`key_of` the case's seed)."""
-    k = jax.random.fold_in(jax.random.wrap_key_data(key), j)
-    n = jax.random.normal(k, (4, 3), dtype=jnp.float64)
+    return perturb(noise, draws(key, j), rate, state)
+
+
+def perturb(noise: MocapNoise, n, rate, state: State) -> State:
+    """The measured state of ``state`` with the sample's standard normals ``n`` (4, 3)
+    (:func:`draws`; the generated C loop is fed them, drawn outside it)."""
     s = jnp.sqrt(rate / 2.0)
     dphi = s * noise.att * n[2]
     return State(state.p + s * noise.pos * n[0], state.v + s * noise.vel * n[1], state.R @ so3.exp(dphi),

@@ -218,20 +218,8 @@ def _simulate_c(controller, plant, state0, ext0, t0, dt, spec, progress, backend
     prm = loop.params(P)
     carry = loop.start(prm, state0, ext0)
     per, n_rec = spec.record_every, spec.n_records
-    rows = np.empty((n_rec + 1, loop.nrec))
-    step = n_rec // spec.n_chunks() if progress is not None else max(1, c_loop.CHUNK_STEPS // per)
-    r, alive = 0, True
-    while r < n_rec:
-        n = min(step, n_rec - r)
-        done = loop.advance(prm, carry, r * per, n * per, per, rows[r:])
-        if done < n * per:   # the state went non-finite in this chunk: its records end there
-            alive, rows = False, rows[:r + -(-done // per)]
-            break
-        r += n
-        if progress is not None:
-            progress(r / n_rec)
-    if alive:   # the record at t_end, from the final state (the step itself is not kept)
-        loop.advance(prm, (carry[0].copy(), carry[1].copy()), n_rec * per, 1, 1, rows[n_rec:])
+    rows = loop.run(prm, carry, n_rec, per, chunk=n_rec // spec.n_chunks() if progress is not None else None,
+                    progress=progress)
     (_, alive_c, t_fail, _), acc = loop.carry_tree(carry)
     recs = loop.records(rows)
     run_time = time.perf_counter() - tic
