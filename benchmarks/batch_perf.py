@@ -196,7 +196,7 @@ def rotor_sample_flops(ctrl, plant, traj, s0):
     from thrusttrack import summary as sm
     from thrusttrack.rotors.dynamics import rotor_rk4
     from thrusttrack.rotors import RotorState
-    from thrusttrack.rotors.loop import initial_inner, sample_fn
+    from thrusttrack.rotors.sample import initial_inner, sample_fn
 
     dt, n_sub = 1.0 / (20.0 * ctrl.sample_rate), 20
     rp = plant.params

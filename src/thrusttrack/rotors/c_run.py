@@ -1,7 +1,7 @@
 """The rotor plant's closed loop as generated C: the C back end of :func:`.loop.simulate_rotors`
 and :func:`.loop.simulate_rotors_batch`.
 
-The C is printed from the jaxpr of the loop's own control sample (:func:`.loop.sample_fn`:
+The C is printed from the jaxpr of the loop's own control sample (:func:`.sample.sample_fn`:
 the controller, the mixer, the record and the ``n_sub`` RK4 substeps of the rotor plant)
 by the generators of the rigid-body loop, :mod:`thrusttrack.simulate.c_loop` (one vehicle)
 and :mod:`thrusttrack.simulate.c_batch` (lanes of vehicles on every core), as a
@@ -25,7 +25,7 @@ import numpy as np
 from .. import summary as sm
 from ..backend import build_or_fallback
 from ..simulate import c_batch, c_loop
-from .loop import initial_inner, sample_fn
+from .sample import initial_inner, sample_fn
 from .noise import N_DRAWS, draws
 
 __all__ = ["SETTLE_TOL", "simulate_c", "batch_c", "draw_rows"]

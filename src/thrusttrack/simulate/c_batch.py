@@ -56,7 +56,7 @@ from ..jaxc.emit import expr
 from ..jaxc.source import Source
 from ..jaxc.text import disk_digest
 from ..laws.extension import project
-from .c_loop import CLoopUnsupported, LoopProgram
+from .c_loop import CLoopUnsupported, LoopProgram, rigid_program
 from .integrator import loop_body, record_dict, reference_at
 
 __all__ = ["BatchLoop", "batch_loop_for", "program_batch_for", "rigid_batch_program", "LANES", "EXTRA_FLAGS",
@@ -198,15 +198,9 @@ def rigid_batch_program(law_fn, spec) -> LoopProgram:
     (the step, the record folded when ``fold``), P = ((params, traj, plant, J⁻¹, t0, dt,
     settle_tol), acc0), S = (state0, ext0)."""
     step = _step_fn(law_fn, spec)
-
-    def record(P, carry):
-        (params, traj, plant, J_inv, t0, dt, _), _ = P
-        inner = carry[0]
-        _, adv, _ = loop_body(law_fn, params, traj, plant, J_inv, t0, dt, spec)
-        _, (t, ref, cmd, diag, applied) = adv(inner, jnp.zeros((), jnp.int32))
-        return record_dict(t, inner[0], ref, cmd, diag, applied, traj)
-
-    return LoopProgram(lambda P, carry, k, fold, x: step(P, carry, k, fold), _init, record)
+    one = rigid_program(law_fn, spec)   # its record: the batch's P is (the one-vehicle loop's P, acc0)
+    return LoopProgram(lambda P, carry, k, fold, x: step(P, carry, k, fold), _init,
+                       lambda P, carry: one.record(P[0], carry))
 
 
 # -- C text ------------------------------------------------------------------------------
