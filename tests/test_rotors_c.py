@@ -5,7 +5,7 @@ XLA with the reason (Backend.C refuses with it).
 
 Not bit-identical to XLA: the C calls libm's sqrt/sin/cos/atan2/pow where XLA uses its own
 polynomial approximations of the transcendental functions (last-bit differences), and the
-closed loop carries those differences along; measured ≤ 3e-14 of each quantity's size over
+closed loop carries those differences along; measured ≤ 1.4e-14 of each quantity's size over
 1 s. The bound is 1e-11 of the quantity's largest magnitude.
 
 The substep is 2.5 ms (4 RK4 substeps per 100 Hz sample, not the default 20): the same
