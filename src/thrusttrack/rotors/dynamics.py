@@ -40,7 +40,7 @@ def body_wrench(rp, w, speeds, airspeed_b):
     thrust = jnp.stack([zero, zero, lift], axis=1)                      # (n, 3), along body z
     drag_rotor = -speeds[:, None] * (jnp.stack([rp.k_d, rp.k_d, rp.k_z]) * local)     # H force at each hub
     flap = -rp.k_flap * speeds[:, None] * jnp.stack([local[:, 1], -local[:, 0], jnp.zeros_like(s2)], axis=1)
-    speed_b = (airspeed_b[0]**2 + airspeed_b[1]**2 + airspeed_b[2]**2) ** 0.5
+    speed_b = jnp.sqrt(airspeed_b[0]**2 + airspeed_b[1]**2 + airspeed_b[2]**2)
     parasitic = -speed_b * (rp.c_d * airspeed_b)
     F_hub = thrust + drag_rotor
     yaw = rp.rotor_dir * (rp.k_m * s2)

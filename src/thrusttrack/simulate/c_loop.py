@@ -152,7 +152,8 @@ class LoopProgram(NamedTuple):
     init(P, S) -> the carry at t0 (S: the tuple of start values, e.g. (state0, ext0));
     record(P, carry) -> the record dict of the carry's step (its structure is read);
     sub(P, carry, held, i) -> carry' (sampled only); x: the per-step input (a
-    ShapeDtypeStruct (nx,) float64) or None; name: who it is (in reasons)."""
+    ShapeDtypeStruct (nx,) float64) or None. A program of the C batch
+    (:mod:`.c_batch`) has ``unit(P, carry, k, fold, x)``: the record folded when ``fold``."""
 
     unit: Callable
     init: Callable
@@ -175,6 +176,7 @@ def rigid_program(law_fn, spec) -> LoopProgram:
         return record_dict(t, inner[0], ref, cmd, diag, applied, traj)
 
     return LoopProgram(lambda P, carry, k, x: unit(P, carry, k), lambda P, S: init(P, *S), record, sub)
+
 
 def _unit_fn(law_fn, spec):
     """unit(P, carry, k) -> (carry', packed record): one step (continuous), or the head of
