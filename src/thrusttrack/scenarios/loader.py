@@ -107,11 +107,9 @@ def _simulate_rotors(setup: Setup, progress, backend):
     setup's objects (one compiled call: ``progress(fraction)`` is told its end)."""
     from ..rotors.loop import simulate_rotors
 
-    if backend is not None:
-        raise ParameterError("backend", "the rotor plant ([plant.rotors]) runs its own compiled loop "
-                             "(thrusttrack.rotors.simulate_rotors), which takes no backend", backend)
+    extra = {} if backend is None else {"backend": backend}
     res = simulate_rotors(setup.rotors.control, setup.controller.trajectory, setup.plant, setup.state0,
-                          seed=setup.rotors.seed, **setup.sim)
+                          seed=setup.rotors.seed, **setup.sim, **extra)
     if progress is not None:
         progress(1.0)
     return res
