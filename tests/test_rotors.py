@@ -211,7 +211,9 @@ def test_batch_noise_is_seeded_per_case_and_matches_one_run():
     differently, and case 1 is simulate_rotors(seed=9)'s flight. Densities a tenth of RotorPy's
     position/velocity defaults: at RotorPy's defaults this controller saturates its rotors at
     ~40 % of the samples (docs/rotors.md) and the flights' sensitivity amplifies the last-bit
-    differences between XLA's batch lanes; here they stay at rounding (1e-9 m)."""
+    differences between XLA's batch lanes; here they stay at rounding (1e-9 m). On XLA
+    (Backend.JAX): the default C path's seeding is tests/test_rotors_c.py's (the same seeds, C vs
+    XLA and the C batch against one-vehicle C runs), at no second C build of this size."""
     import thrusttrack as tt
     from thrusttrack.rotors.loop import RotorPlant, simulate_rotors, simulate_rotors_batch
     from thrusttrack.rotors.noise import MocapNoise
@@ -221,12 +223,12 @@ def test_batch_noise_is_seeded_per_case_and_matches_one_run():
     traj = tt.trajectories.Hover([0.0, 0.0, 1.0])
     s0 = tt.State([0.0, 0.0, 1.0], [0.0, 0.0, 0.0], np.eye(3), [0.0, 0.0, 0.0])
     out, alive, _, _, _ = simulate_rotors_batch(ctrl, traj, plant, [s0] * 3, t_final=1.0, seeds=[4, 9, 4],
-                                                summary_only=False)
+                                                summary_only=False, backend=tt.Backend.JAX)
     assert alive.all()
     p = out["p"]
     np.testing.assert_allclose(p[0], p[2], rtol=0, atol=1e-9)
     assert np.max(np.abs(p[0] - p[1])) > 1e-5
-    one = simulate_rotors(ctrl, traj, plant, s0, t_final=1.0, seed=9)
+    one = simulate_rotors(ctrl, traj, plant, s0, t_final=1.0, seed=9, backend=tt.Backend.JAX)
     np.testing.assert_allclose(one.p, p[1], rtol=0, atol=1e-9)
     assert one.meta["rotor_saturation"] == 0.0
     np.testing.assert_array_equal(out["summary"]["status"], [0, 0, 0])
