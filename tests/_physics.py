@@ -83,3 +83,13 @@ def matched(a, b):
     assert a.shape == b.shape, (a.shape, b.shape)
     rows, cols = linear_sum_assignment(np.abs(a[:, None] - b[None, :]))
     return b[cols[np.argsort(rows)]]
+
+
+def perturbed_plant(plant: Plant) -> Plant:
+    """A plant off the model in every declared way at once (docs/bounded.md §3.5, §12): mass ×0.93,
+    inertia ×(0.85, 1.15, 0.9) per axis, a constant force and torque; for the error-dynamics identities."""
+    body = plant.body
+    J = np.asarray(body.inertia)
+    return tt.Plant(tt.RigidBody(0.93 * float(body.mass), np.diag(J) * np.array([0.85, 1.15, 0.9]), body.thrust_axis),
+                    forces=plant.forces,
+                    disturbance=tt.disturbances.Constant(force=(0.01, -0.02, 0.015), torque=(1e-4, -5e-5, 1e-4)))

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import thrusttrack as tt
+from _physics import perturbed_plant
 from thrusttrack.errors import ParameterError
 from thrusttrack.laws.backstepping import law
 from thrusttrack.laws.certificate import certify
@@ -46,11 +47,7 @@ def test_observed_error_dynamics_are_exact():
     ctrl = setup.controller.with_params(observer=obs)
     p = ctrl.params
     om = observed_maps(p, 3.0)
-    body = setup.plant.body
-    J = np.asarray(body.inertia)
-    true = tt.Plant(tt.RigidBody(0.93 * float(body.mass), np.diag(J) * np.array([0.85, 1.15, 0.9]), body.thrust_axis),
-                    forces=setup.plant.forces,
-                    disturbance=tt.disturbances.Constant(force=(0.01, -0.02, 0.015), torque=(1e-4, -5e-5, 1e-4)))
+    true = perturbed_plant(setup.plant)
     s0 = setup.state0
     state = s0._replace(p=s0.p + jnp.array([0.3, -0.2, 0.1]), v=jnp.array([0.2, 0.1, -0.3]), w=jnp.array([0.4, -0.3, 0.2]))
     e0 = ctrl.initial_ext(0.0, state)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import thrusttrack as tt
+from _physics import perturbed_plant
 from thrusttrack.errors import ParameterError
 from thrusttrack.laws.backstepping import law
 from thrusttrack.laws.certificate import certify, error_maps, largest_uncertainty
@@ -71,11 +72,7 @@ def test_perturbed_error_dynamics_are_exact():
     maps = error_maps(p)
     hm = hold_maps(p, maps)
     unc = Uncertainty(force=0.03, torque=2e-4, mass=(0.9, 1.1), inertia=(0.8, 1.2))
-    body = setup.plant.body
-    J = np.asarray(body.inertia)
-    true = tt.Plant(tt.RigidBody(0.93 * float(body.mass), np.diag(J) * np.array([0.85, 1.15, 0.9]), body.thrust_axis),
-                    forces=setup.plant.forces,
-                    disturbance=tt.disturbances.Constant(force=(0.01, -0.02, 0.015), torque=(1e-4, -5e-5, 1e-4)))
+    true = perturbed_plant(setup.plant)
     s0 = setup.state0
     state = s0._replace(p=s0.p + jnp.array([0.3, -0.2, 0.1]), v=jnp.array([0.2, 0.1, -0.3]), w=jnp.array([0.4, -0.3, 0.2]))
     ext = Ext(jnp.asarray(5.2), jnp.asarray(0.7))
